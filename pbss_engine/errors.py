@@ -1,0 +1,37 @@
+"""One root exception for everything PBSS reports to a user.
+
+Messages name the bad value, the valid choices and the fix; the CLI prints them on one line and
+exits non-zero without a traceback.
+"""
+
+from __future__ import annotations
+
+
+class PbssError(Exception):
+    """Root of every error PBSS raises on purpose."""
+
+
+class InputError(PbssError):
+    """A file, name or value given by the user is unusable."""
+
+
+class MeshError(InputError):
+    """The object's mesh is missing, unreadable or empty."""
+
+
+class GripperError(InputError):
+    """The gripper name, MJCF or menagerie model cannot be used."""
+
+
+class ConfigError(InputError):
+    """A configuration key or value is unknown or out of range."""
+
+
+class MissingDependencyError(PbssError):
+    """An optional package needed by the requested feature is not installed."""
+
+    def __init__(self, package: str, feature: str) -> None:
+        super().__init__(
+            f"{feature} needs the Python package '{package}': "
+            f"install it with  pip install '{package}'  (or  pip install -e '.[viz]')"
+        )

@@ -1,0 +1,458 @@
+"""Parallel-jaw grippers in the PBSS convention: registry, measurement and import.
+
+Convention (the paper's standardisation): a body ``g_ref``; with the fingers closed the midpoint of
+the pads is at its origin; +Z points from the fingertips to the palm; the fingers close along ±Y.
+One actuator ``finger_actuator`` with control 0–255 (0 = fully open, 255 = fully closed) and a
+vertical slide joint ``lift`` driven by ``lift_actuator`` (0–0.10 m).
+
+A gripper comes from the built-in registry (``franka_hand``, ``robotiq_2f85``), from a user's MJCF
+path, or from MuJoCo Menagerie (``menagerie:<robot>[/<entry>]``); imports are standardised by
+:func:`standardise_mjcf`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from grippers import GRIPPER_DIR
+from pbss_engine.errors import GripperError
+from pbss_engine.transforms import Pose, mat_to_quat
+
+FINGER_ACTUATOR = "finger_actuator"
+LIFT_ACTUATOR = "lift_actuator"
+LIFT_JOINT = "lift"
+G_REF = "g_ref"
+LIFT_RANGE = (0.0, 0.10)
+CTRL_OPEN = 0.0
+CTRL_CLOSED = 255.0
+
+
+@dataclass(frozen=True)
+class HandGeometry:
+    """The hand as GPD sees it, measured from the gripper's collision geoms in ``g_ref``.
+
+    All lengths in metres. ``palm_z`` is the palm face; ``tip_z_*`` the lowest fingertip point.
+    """
+
+    finger_width: float  # finger thickness along the closing axis (Y)
+    hand_depth: float  # fingertip to palm along Z, fingers open
+    hand_height: float  # finger extent along X
+    max_opening: float  # inner distance between the fingers, fully open
+    min_opening: float  # inner distance between the fingers, fully closed
+    palm_z: float
+    tip_z_open: float
+    tip_z_closed: float
+    pad_z: tuple[float, float]  # pad extent along Z with the fingers closed
+    palm_half_extent: tuple[float, float]  # palm half sizes along X and Y
+
+    @property
+    def outer_diameter(self) -> float:
+        return self.max_opening + 2.0 * self.finger_width
+
+
+@dataclass(frozen=True)
+class Gripper:
+    """A standardised gripper: its MJCF text and what PBSS measured from it."""
+
+    name: str
+    description: str
+    source: str
+    force_n: float  # grasping force pressed by each finger [N]
+    geometry: HandGeometry
+    mjcf: str  # standardised, self-contained MJCF (absolute asset paths)
+
+    @property
+    def digest(self) -> str:
+        return hashlib.sha256(self.mjcf.encode()).hexdigest()[:16]
+
+    def spec(self) -> mujoco.MjSpec:
+        """A fresh MjSpec of the gripper (attach a fresh one to every scene)."""
+        return mujoco.MjSpec.from_string(self.mjcf)
+
+
+@dataclass(frozen=True)
+class _Builtin:
+    file: str
+    description: str
+    force_n: float
+
+
+BUILTIN: dict[str, _Builtin] = {
+    "franka_hand": _Builtin("franka_hand.xml", "Franka Emika Panda Hand", 70.0),
+    "robotiq_2f85": _Builtin(
+        "robotiq_2f85.xml", "Robotiq 2F-85 (equivalent pad path of the 4-bar linkage)", 100.0
+    ),
+}
+
+
+def gripper_names() -> list[str]:
+    return sorted(BUILTIN)
+
+
+def load_gripper(name: str, *, finger_actuator: str | None = None) -> Gripper:
+    """A gripper by registry name, MJCF path, or ``menagerie:<robot>[/<entry>]``."""
+    if name in BUILTIN:
+        b = BUILTIN[name]
+        path = GRIPPER_DIR / b.file
+        xml = path.read_text()
+        return _measured(name, b.description, str(path), xml, b.force_n)
+    if name.startswith("menagerie:"):
+        return _from_menagerie(name[len("menagerie:") :], finger_actuator=finger_actuator)
+    if name.endswith(".xml") or os.sep in name:
+        path = Path(name)
+        if not path.is_file():
+            raise GripperError(f"gripper MJCF '{name}' does not exist: give a path to an MJCF file")
+        return import_mjcf(path, finger_actuator=finger_actuator)
+    raise GripperError(
+        f"unknown gripper '{name}': choose one of {', '.join(gripper_names())}, "
+        "an MJCF path, or menagerie:<robot>"
+    )
+
+
+def import_mjcf(path: Path, *, finger_actuator: str | None = None, name: str | None = None) -> Gripper:
+    """Import a user's parallel-jaw gripper MJCF and standardise it."""
+    try:
+        spec = mujoco.MjSpec.from_file(str(path))
+        spec.compile()
+    except Exception as e:  # mujoco raises ValueError with its own message
+        raise GripperError(f"cannot load gripper MJCF '{path}': {str(e).splitlines()[0]}") from None
+    xml = standardise_mjcf(spec, finger_actuator=finger_actuator)
+    force = _actuator_force_estimate(mujoco.MjSpec.from_string(xml))
+    return _measured(name or Path(path).stem, f"imported from {path}", str(path), xml, force)
+
+
+def _from_menagerie(ref: str, *, finger_actuator: str | None) -> Gripper:
+    """Menagerie via the ``mujoco-menagerie`` package (downloads on demand when online).
+
+    Offline, point ``MENAGERIE_ROOT`` at a local checkout of mujoco_menagerie.
+    """
+    robot, _, entry = ref.partition("/")
+    try:
+        import mujoco_menagerie as mm  # type: ignore[import-not-found,unused-ignore]
+    except ImportError:
+        root = os.environ.get("MENAGERIE_ROOT")
+        if not root:
+            raise GripperError(
+                "menagerie grippers need the 'mujoco-menagerie' package (pip install mujoco-menagerie) "
+                "or MENAGERIE_ROOT pointing at a local mujoco_menagerie checkout"
+            ) from None
+        folder = Path(root) / robot
+        xmls = [folder / f"{entry}.xml"] if entry else sorted(folder.glob("*.xml"))
+        xmls = [x for x in xmls if x.is_file() and x.name != "scene.xml"]
+        if not xmls:
+            raise GripperError(f"no MJCF for '{ref}' under MENAGERIE_ROOT={root}") from None
+        return import_mjcf(xmls[0], finger_actuator=finger_actuator, name=f"menagerie:{ref}")
+    try:
+        r = mm.get(robot)
+        default = r.default_model
+        path = r.xml(entry or default)
+    except Exception as e:
+        raise GripperError(
+            f"menagerie gripper '{ref}' is unavailable ({e}); offline, set MENAGERIE_ROOT to a local "
+            "mujoco_menagerie checkout"
+        ) from None
+    return import_mjcf(Path(path), finger_actuator=finger_actuator, name=f"menagerie:{ref}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Measurement
+
+
+def _settle(model: mujoco.MjModel, ctrl: float, steps: int = 600) -> mujoco.MjData:
+    """Run the gripper alone, without gravity, at a fixed finger control."""
+    m = model
+    saved = m.opt.gravity.copy()
+    m.opt.gravity[:] = 0.0
+    d = mujoco.MjData(m)
+    act = m.actuator(FINGER_ACTUATOR).id
+    for _ in range(steps):
+        d.ctrl[act] = ctrl
+        mujoco.mj_step(m, d)
+    m.opt.gravity[:] = saved
+    return d
+
+
+def _collision_geoms(m: mujoco.MjModel) -> list[int]:
+    return [g for g in range(m.ngeom) if m.geom_contype[g] or m.geom_conaffinity[g]]
+
+
+def _geom_corners(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> np.ndarray:
+    """(8, 3) corners of the geom's bounding box, in world coordinates."""
+    c = m.geom_aabb[g, :3]
+    h = m.geom_aabb[g, 3:]
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+    local = c + signs * h
+    r = d.geom_xmat[g].reshape(3, 3)
+    return np.asarray(local @ r.T + d.geom_xpos[g])
+
+
+def _finger_groups(m: mujoco.MjModel, d_open: mujoco.MjData, d_closed: mujoco.MjData) -> tuple[list[int], list[int], list[int]]:
+    """(left, right, palm) collision geoms, split by how they move between open and closed."""
+    left, right, palm = [], [], []
+    for g in _collision_geoms(m):
+        dy = d_open.geom_xpos[g, 1] - d_closed.geom_xpos[g, 1]
+        if abs(dy) > 1e-3:
+            (left if dy > 0 else right).append(g)
+        else:
+            palm.append(g)
+    return left, right, palm
+
+
+def measure_hand(model: mujoco.MjModel) -> HandGeometry:
+    """Measure GPD's hand parameters from a standardised gripper model (lift at 0)."""
+    d_open = _settle(model, CTRL_OPEN)
+    d_closed = _settle(model, CTRL_CLOSED)
+    left, right, palm = _finger_groups(model, d_open, d_closed)
+    if not left or not right:
+        raise GripperError("the gripper's fingers do not move along ±Y: is it standardised?")
+
+    def corners(d: mujoco.MjData, gs: list[int]) -> np.ndarray:
+        return np.concatenate([_geom_corners(model, d, g) for g in gs])
+
+    lpads, rpads = _pad_geoms(model, d_closed, left), _pad_geoms(model, d_closed, right)
+    pads = lpads + rpads
+    pz = corners(d_closed, pads)[:, 2]
+    max_opening = float(corners(d_open, lpads)[:, 1].min() - corners(d_open, rpads)[:, 1].max())
+    min_opening = max(0.0, float(corners(d_closed, lpads)[:, 1].min() - corners(d_closed, rpads)[:, 1].max()))
+    # the fingers as the sampler sees them: what hangs below the top of the pads
+    z_top = float(pz.max())
+    lo = corners(d_open, left)
+    ro = corners(d_open, right)
+    lo_low, ro_low = lo[lo[:, 2] <= z_top + 1e-3], ro[ro[:, 2] <= z_top + 1e-3]
+    finger_width = float(max(np.ptp(lo_low[:, 1]), np.ptp(ro_low[:, 1])))
+    hand_height = float(max(np.ptp(lo_low[:, 0]), np.ptp(ro_low[:, 0])))
+    if palm:
+        pc = corners(d_open, palm)
+        palm_z = float(pc[:, 2].min())
+        palm_half = (float(np.abs(pc[:, 0]).max()), float(np.abs(pc[:, 1]).max()))
+    else:
+        palm_z = float(max(lo[:, 2].max(), ro[:, 2].max()))
+        palm_half = (hand_height / 2.0, max_opening / 2.0 + finger_width)
+    tip_open = float(min(lo[:, 2].min(), ro[:, 2].min()))
+    tip_closed = float(min(corners(d_closed, left)[:, 2].min(), corners(d_closed, right)[:, 2].min()))
+    return HandGeometry(
+        finger_width=finger_width,
+        hand_depth=palm_z - tip_open,
+        hand_height=hand_height,
+        max_opening=max_opening,
+        min_opening=min_opening,
+        palm_z=palm_z,
+        tip_z_open=tip_open,
+        tip_z_closed=tip_closed,
+        pad_z=(float(pz.min()), float(pz.max())),
+        palm_half_extent=palm_half,
+    )
+
+
+def _pad_geoms(m: mujoco.MjModel, d: mujoco.MjData, side: list[int]) -> list[int]:
+    """The innermost geoms of one finger (within 1.5 mm of its inner face): the pads."""
+    inner = [float(np.abs(_geom_corners(m, d, g)[:, 1]).min()) for g in side]
+    best = min(inner)
+    return [g for g, v in zip(side, inner, strict=True) if v <= best + 1.5e-3]
+
+
+def pad_midpoint(model: mujoco.MjModel, ctrl: float = CTRL_CLOSED) -> np.ndarray:
+    """World position of the midpoint between the pads' centres at a finger control."""
+    d_open = _settle(model, CTRL_OPEN)
+    d = _settle(model, ctrl)
+    left, right, _ = _finger_groups(model, d_open, d)
+    lp = d.geom_xpos[_pad_geoms(model, d, left)].mean(axis=0)
+    rp = d.geom_xpos[_pad_geoms(model, d, right)].mean(axis=0)
+    return np.asarray((lp + rp) / 2.0)
+
+
+def _measured(name: str, description: str, source: str, xml: str, force_n: float) -> Gripper:
+    spec = mujoco.MjSpec.from_string(xml)
+    _check_standard(spec, source)
+    model = spec.compile()
+    return Gripper(
+        name=name,
+        description=description,
+        source=source,
+        force_n=force_n,
+        geometry=measure_hand(model),
+        mjcf=xml,
+    )
+
+
+def _check_standard(spec: mujoco.MjSpec, source: str) -> None:
+    missing = [
+        what
+        for what, ok in (
+            (f"body '{G_REF}'", spec.body(G_REF) is not None),
+            (f"actuator '{FINGER_ACTUATOR}'", spec.actuator(FINGER_ACTUATOR) is not None),
+            (f"actuator '{LIFT_ACTUATOR}'", spec.actuator(LIFT_ACTUATOR) is not None),
+            (f"joint '{LIFT_JOINT}'", spec.joint(LIFT_JOINT) is not None),
+        )
+        if not ok
+    ]
+    if missing:
+        raise GripperError(f"gripper '{source}' is not standardised: missing {', '.join(missing)}")
+
+
+def _actuator_force_estimate(spec: mujoco.MjSpec) -> float:
+    """Per-finger force of an imported gripper: half its finger actuator's force limit."""
+    act = spec.actuator(FINGER_ACTUATOR)
+    fr = np.asarray(act.forcerange, float)
+    if act.forcelimited == mujoco.mjtLimited.mjLIMITED_FALSE or not np.any(fr):
+        return float("nan")
+    return float(np.abs(fr).max() * 0.5)
+
+
+# ---------------------------------------------------------------------------------------------
+# Import / standardisation
+
+
+def _pick_actuator(model: mujoco.MjModel, requested: str | None) -> int:
+    names = [model.actuator(i).name for i in range(model.nu)]
+    if requested is not None:
+        if requested not in names:
+            raise GripperError(f"actuator '{requested}' not found: the model has {names}")
+        return names.index(requested)
+    if model.nu == 1:
+        return 0
+    hits = [i for i, n in enumerate(names) if any(k in n.lower() for k in ("finger", "grip"))]
+    if len(hits) == 1:
+        return hits[0]
+    raise GripperError(
+        f"cannot tell which actuator drives the fingers among {names}: pass --finger-actuator NAME"
+    )
+
+
+def _settle_raw(model: mujoco.MjModel, act: int, ctrl: float, steps: int = 1500) -> mujoco.MjData:
+    saved = model.opt.gravity.copy()
+    model.opt.gravity[:] = 0.0
+    d = mujoco.MjData(model)
+    for _ in range(steps):
+        d.ctrl[act] = ctrl
+        mujoco.mj_step(model, d)
+    model.opt.gravity[:] = saved
+    return d
+
+
+def standardise_mjcf(spec: mujoco.MjSpec, *, finger_actuator: str | None = None) -> str:
+    """Re-orient an arbitrary parallel-jaw gripper into the PBSS convention; returns MJCF text.
+
+    Measures the model itself: the closing axis is the principal direction along which the
+    finger geoms move between the actuator's two control limits; the approach axis points from
+    the palm's geoms to the fingers'; the origin is the pad midpoint with the fingers closed.
+    The finger actuator is renamed ``finger_actuator`` and remapped to 0 (open) … 255 (closed);
+    a ``lift`` slide joint and ``lift_actuator`` are added; every body gets gravity compensation.
+    """
+    model = spec.compile()
+    act = _pick_actuator(model, finger_actuator)
+    lo, hi = model.actuator_ctrlrange[act] if model.actuator_ctrllimited[act] else (0.0, 255.0)
+    d_lo, d_hi = _settle_raw(model, act, lo), _settle_raw(model, act, hi)
+    coll = _collision_geoms(model)
+    disp = d_hi.geom_xpos[coll] - d_lo.geom_xpos[coll]
+    moving = np.linalg.norm(disp, axis=1) > 1e-3
+    if moving.sum() < 2:
+        raise GripperError("the finger actuator does not move any collision geom: is it the right one?")
+    mv = np.array(coll)[moving]
+    w, v = np.linalg.eigh(disp[moving].T @ disp[moving])
+    axis = v[:, -1]
+    side = disp[moving] @ axis
+    spread_lo = np.ptp(d_lo.geom_xpos[mv] @ axis)
+    spread_hi = np.ptp(d_hi.geom_xpos[mv] @ axis)
+    hi_is_closed = spread_hi < spread_lo
+    d_closed, d_open = (d_hi, d_lo) if hi_is_closed else (d_lo, d_hi)
+    # orient +Y towards the finger that moves to +axis when opening
+    open_disp = (d_open.geom_xpos[mv] - d_closed.geom_xpos[mv]) @ axis
+    left = mv[open_disp > 0]
+    right = mv[open_disp <= 0]
+    if len(left) == 0 or len(right) == 0:
+        raise GripperError("the gripper does not look like a parallel jaw: both fingers move the same way")
+    y_axis = axis
+    palm_geoms = np.array(coll)[~moving]
+    fingers_c = d_closed.geom_xpos[mv].mean(axis=0)
+    palm_c = d_closed.geom_xpos[palm_geoms].mean(axis=0) if len(palm_geoms) else d_closed.xpos[1]
+    z_axis = palm_c - fingers_c
+    z_axis -= y_axis * (z_axis @ y_axis)
+    z_axis /= np.linalg.norm(z_axis)
+    x_axis = np.cross(y_axis, z_axis)
+
+    def pads(gs: np.ndarray) -> np.ndarray:
+        inner = np.array([np.abs((_geom_corners(model, d_closed, g) - fingers_c) @ y_axis).min() for g in gs])
+        return gs[inner <= inner.min() + 1.5e-3]
+
+    lp = d_closed.geom_xpos[pads(left)].mean(axis=0)
+    rp = d_closed.geom_xpos[pads(right)].mean(axis=0)
+    origin = (lp + rp) / 2.0
+    rot = np.stack([x_axis, y_axis, z_axis], axis=1)  # columns: g_ref axes in the model's world
+    gref_in_world = Pose.from_arrays(origin, mat_to_quat(rot))
+    world_in_gref = gref_in_world.inverse()
+
+    out = mujoco.MjSpec()
+    out.compiler.degree = False
+    out.copy_during_attach = True
+    out.option.integrator = spec.option.integrator
+    out.option.cone = spec.option.cone
+    out.option.impratio = spec.option.impratio
+    g_ref = out.worldbody.add_body(name=G_REF)
+    g_ref.gravcomp = 1.0
+    g_ref.add_joint(
+        name=LIFT_JOINT, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1], range=list(LIFT_RANGE),
+        damping=20.0, armature=0.5,
+    )
+    g_ref.add_site(name="pad_center", size=[0.002, 0, 0], group=4)
+    frame = g_ref.add_frame(pos=list(world_in_gref.pos), quat=list(world_in_gref.quat))
+    _absolute_asset_paths(spec)
+    for body in list(spec.worldbody.bodies):
+        frame.attach_body(body, "hand/", "")
+    for b in out.bodies:
+        b.gravcomp = 1.0
+    a = out.actuator("hand/" + model.actuator(act).name)
+    a.name = FINGER_ACTUATOR
+    _remap_ctrl(a, lo, hi, hi_is_closed)
+    out.add_actuator(
+        name=LIFT_ACTUATOR, target=LIFT_JOINT, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+        ctrlrange=list(LIFT_RANGE), ctrllimited=mujoco.mjtLimited.mjLIMITED_TRUE,
+        gainprm=[3000.0] + [0.0] * 9, biasprm=[0.0, -3000.0, -150.0] + [0.0] * 7,
+        biastype=mujoco.mjtBias.mjBIAS_AFFINE,
+    )
+    for other in list(out.actuators):
+        if other.name not in (FINGER_ACTUATOR, LIFT_ACTUATOR):
+            out.delete(other)
+    out.compile()
+    return str(out.to_xml())
+
+
+def _absolute_asset_paths(spec: mujoco.MjSpec) -> None:
+    base = Path(spec.modelfiledir)
+    meshdir = base / spec.meshdir if spec.meshdir else base
+    texdir = base / spec.texturedir if spec.texturedir else base
+    for mesh in spec.meshes:
+        if mesh.file and not Path(mesh.file).is_absolute():
+            mesh.file = str((meshdir / mesh.file).resolve())
+    for tex in spec.textures:
+        if tex.file and not Path(tex.file).is_absolute():
+            tex.file = str((texdir / tex.file).resolve())
+    spec.meshdir = ""
+    spec.texturedir = ""
+
+
+def _remap_ctrl(a: mujoco.MjsActuator, lo: float, hi: float, hi_is_closed: bool) -> None:
+    """Rewrite an affine actuator so that ctrl 0…255 means open…closed.
+
+    The original force is g·u + b0 + b1·L + b2·L̇ with u in [lo, hi]; substituting
+    u = lo + (hi − lo)·c/255 (or its reverse) keeps every intermediate command.
+    """
+    if a.gaintype != mujoco.mjtGain.mjGAIN_FIXED:
+        raise GripperError(f"finger actuator '{a.name}' has a non-fixed gain: cannot remap its control")
+    g = float(a.gainprm[0])
+    start, stop = (lo, hi) if hi_is_closed else (hi, lo)
+    scale = (stop - start) / 255.0
+    gain = list(a.gainprm)
+    bias = list(a.biasprm)
+    gain[0] = g * scale
+    bias[0] = bias[0] + g * start
+    a.gainprm = gain
+    a.biasprm = bias
+    a.ctrlrange = [CTRL_OPEN, CTRL_CLOSED]
+    a.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE

@@ -1,0 +1,278 @@
+"""The MuJoCo scene of one object–gripper pair, built with MjSpec and cached as MJCF.
+
+World layout: the gripper's ``g_ref`` stands vertical (+Z up) at ``PhysicsConfig.gripper_height``
+on its ``lift`` joint. The object is a free body whose frame is the mesh file's own frame (after
+scaling), made of its convex hulls plus a visual-only mesh. A mocap body ``object_anchor`` and an
+active weld ``object_hold`` freeze the object at the candidate pose until a trial frees it. Two
+contact sensors report, per finger, the number of contacts with the object and the net force.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Literal
+
+import mujoco
+import numpy as np
+import trimesh
+
+from pbss_engine.errors import ConfigError
+from pbss_engine.gripper import FINGER_ACTUATOR, G_REF, LIFT_ACTUATOR, LIFT_JOINT, Gripper
+from pbss_engine.mesh import (
+    DEFAULT_MATERIAL,
+    MATERIALS,
+    Decomposition,
+    DecompositionConfig,
+    ObjectMesh,
+    atomic_write_bytes,
+    decompose,
+    default_cache_dir,
+    mass_properties,
+)
+
+GRIPPER_PREFIX = "gripper/"
+OBJECT_BODY = "object"
+ANCHOR_BODY = "object_anchor"
+HOLD_WELD = "object_hold"
+SCENE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """Simulation and contact settings; every field is saved with each run.
+
+    Contact: elliptic cones with impratio 10 (pyramidal cones changed a third of outcomes) and
+    stiff contacts (solref ≈ 2·timestep, solimp 0.99/0.999) so a full-force grip sinks < 0.5 mm
+    into a light object instead of ~12 mm with MuJoCo's defaults.
+    """
+
+    timestep: float = 0.002
+    integrator: Literal["implicitfast", "Euler", "implicit", "RK4"] = "implicitfast"
+    cone: Literal["elliptic", "pyramidal"] = "elliptic"
+    impratio: float = 10.0
+    solref: tuple[float, float] = (0.004, 1.0)
+    solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
+    condim: int = 4
+    torsional_friction: float = 0.003
+    material: str = DEFAULT_MATERIAL
+    density: float | None = None  # kg/m³; overrides the material's
+    friction: float | None = None  # pad–object sliding friction; overrides the material's
+    gripper_height: float = 0.5  # world z of g_ref with lift = 0 [m]
+
+    def __post_init__(self) -> None:
+        if self.material not in MATERIALS:
+            raise ConfigError(
+                f"unknown material '{self.material}': choose one of {', '.join(sorted(MATERIALS))}"
+            )
+        if not 1e-4 <= self.timestep <= 0.01:
+            raise ConfigError(f"physics.timestep must lie in [0.0001, 0.01] s, got {self.timestep}")
+        if self.density is not None and not self.density > 0:
+            raise ConfigError(f"physics.density must be positive, got {self.density}")
+        if self.friction is not None and not 0 <= self.friction <= 5:
+            raise ConfigError(f"physics.friction must lie in [0, 5], got {self.friction}")
+        if self.condim not in (1, 3, 4, 6):
+            raise ConfigError(f"physics.condim must be 1, 3, 4 or 6, got {self.condim}")
+
+    @property
+    def object_density(self) -> float:
+        return self.density if self.density is not None else MATERIALS[self.material].density
+
+    @property
+    def object_friction(self) -> float:
+        return self.friction if self.friction is not None else MATERIALS[self.material].friction
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A compiled scene and the indices a trial needs."""
+
+    model: mujoco.MjModel
+    xml_path: str
+    cached: bool
+    hulls: int
+    mass_kg: float
+    seconds: float
+    decomposition_seconds: float
+    decomposition_cached: bool
+
+    @property
+    def ids(self) -> SceneIds:
+        return SceneIds.of(self.model)
+
+
+@dataclass(frozen=True)
+class SceneIds:
+    object_body: int
+    object_qpos: int  # address of the object's free joint in qpos (7: pos + quat wxyz)
+    object_dof: int
+    g_ref_body: int
+    finger_actuator: int
+    lift_actuator: int
+    lift_qpos: int
+    hold_weld: int
+    anchor_mocap: int
+
+    @staticmethod
+    def of(m: mujoco.MjModel) -> SceneIds:
+        obj = m.body(OBJECT_BODY).id
+        jnt = m.body_jntadr[obj]
+        anchor = m.body(ANCHOR_BODY).id
+        return SceneIds(
+            object_body=obj,
+            object_qpos=int(m.jnt_qposadr[jnt]),
+            object_dof=int(m.jnt_dofadr[jnt]),
+            g_ref_body=m.body(GRIPPER_PREFIX + G_REF).id,
+            finger_actuator=m.actuator(GRIPPER_PREFIX + FINGER_ACTUATOR).id,
+            lift_actuator=m.actuator(GRIPPER_PREFIX + LIFT_ACTUATOR).id,
+            lift_qpos=int(m.jnt_qposadr[m.joint(GRIPPER_PREFIX + LIFT_JOINT).id]),
+            hold_weld=m.equality(HOLD_WELD).id,
+            anchor_mocap=int(m.body_mocapid[anchor]),
+        )
+
+
+def build_scene_spec(
+    obj: ObjectMesh,
+    hulls: list[tuple[np.ndarray, np.ndarray]],
+    gripper: Gripper,
+    physics: PhysicsConfig,
+    *,
+    visual_file: str | None = None,
+) -> mujoco.MjSpec:
+    """The scene as an MjSpec (not compiled)."""
+    spec = mujoco.MjSpec()
+    spec.modelname = "pbss_scene"
+    spec.compiler.degree = False
+    spec.option.timestep = physics.timestep
+    spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{physics.integrator.upper()}")
+    spec.option.cone = getattr(mujoco.mjtCone, f"mjCONE_{physics.cone.upper()}")
+    spec.option.impratio = physics.impratio
+    spec.option.gravity = [0.0, 0.0, -9.81]
+    spec.visual.global_.offwidth = 1280
+    spec.visual.global_.offheight = 960
+    spec.stat.center = [0.0, 0.0, physics.gripper_height]
+    spec.stat.extent = 0.3
+
+    spec.worldbody.add_light(name="key", pos=[0.3, -0.3, physics.gripper_height + 0.6], dir=[-0.4, 0.4, -1.0])
+    spec.worldbody.add_light(name="fill", pos=[-0.3, 0.3, physics.gripper_height + 0.6], dir=[0.4, -0.4, -1.0])
+    spec.add_material(name="object_mat", rgba=[0.85, 0.55, 0.25, 1.0])
+
+    mount = spec.worldbody.add_frame(pos=[0.0, 0.0, physics.gripper_height])
+    mount.attach_body(gripper.spec().body(G_REF), GRIPPER_PREFIX, "")
+
+    props = mass_properties(obj, physics.object_density)
+    body = spec.worldbody.add_body(name=OBJECT_BODY, pos=[0.0, 0.0, physics.gripper_height])
+    body.add_freejoint(name="object_free")
+    body.explicitinertial = True
+    body.mass = props.mass
+    body.ipos = list(props.com)
+    inertia = np.asarray(props.inertia).reshape(3, 3)
+    body.fullinertia = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
+    mu = physics.object_friction
+    for i, (v, f) in enumerate(hulls):
+        spec.add_mesh(name=f"hull_{i:03d}", uservert=np.asarray(v, float).ravel().tolist(),
+                      userface=np.asarray(f, int).ravel().tolist())
+        body.add_geom(
+            name=f"hull_{i:03d}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"hull_{i:03d}",
+            friction=[mu, physics.torsional_friction, 0.0001], condim=physics.condim,
+            solref=list(physics.solref), solimp=[*physics.solimp, 0.5, 2.0], group=3,
+            rgba=[0.3, 0.6, 0.9, 0.5], density=0.0,
+        )
+    if visual_file is not None:
+        spec.add_mesh(name="object_visual", file=visual_file)
+        body.add_geom(
+            name="object_visual", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="object_visual",
+            contype=0, conaffinity=0, group=2, material="object_mat", density=0.0,
+        )
+    anchor = spec.worldbody.add_body(name=ANCHOR_BODY, mocap=True, pos=[0.0, 0.0, physics.gripper_height])
+    anchor.add_site(name="anchor_site", size=[0.002, 0, 0], group=5)
+    spec.add_equality(
+        name=HOLD_WELD, type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
+        name1=OBJECT_BODY, name2=ANCHOR_BODY, solref=[0.004, 1.0], solimp=[0.99, 0.999, 0.001, 0.5, 2.0],
+        data=_weld_data(),
+    )
+    for side in ("left", "right"):
+        s = spec.add_sensor(name=f"{side}_contact", type=mujoco.mjtSensor.mjSENS_CONTACT)
+        s.objtype = mujoco.mjtObj.mjOBJ_BODY
+        s.objname = OBJECT_BODY
+        s.reftype = mujoco.mjtObj.mjOBJ_XBODY
+        s.refname = f"{GRIPPER_PREFIX}{side}_finger"
+        s.intprm = [3, 3, 1]  # data = found | force; reduce = netforce; num = 1
+    s = spec.add_sensor(name="palm_contact", type=mujoco.mjtSensor.mjSENS_CONTACT)
+    s.objtype = mujoco.mjtObj.mjOBJ_BODY
+    s.objname = OBJECT_BODY
+    s.reftype = mujoco.mjtObj.mjOBJ_BODY
+    s.refname = GRIPPER_PREFIX + G_REF
+    s.intprm = [3, 3, 1]
+    cam = spec.worldbody.add_camera(name="front", pos=[0.32, -0.32, physics.gripper_height + 0.16])
+    cam.mode = mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODY
+    cam.targetbody = GRIPPER_PREFIX + G_REF
+    return spec
+
+
+def _weld_data() -> list[float]:
+    """Weld data: anchor (3), relative pose pos (3) + quat (4) = identity, torque scale 1."""
+    data = np.zeros(mujoco.mjNEQDATA)
+    data[6] = 1.0
+    data[10] = 1.0
+    return data.tolist()
+
+
+def scene_key(obj: ObjectMesh, decomposition: DecompositionConfig, gripper: Gripper, physics: PhysicsConfig) -> str:
+    payload = json.dumps(
+        {
+            "v": SCENE_VERSION,
+            "mesh": obj.digest,
+            "scale": obj.scale,
+            "decomposition": asdict(decomposition),
+            "gripper": gripper.digest,
+            "physics": asdict(physics),
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha256(payload.encode()).hexdigest()[:20]
+
+
+def prepare_scene(
+    obj: ObjectMesh,
+    gripper: Gripper,
+    *,
+    physics: PhysicsConfig | None = None,
+    decomposition: DecompositionConfig | None = None,
+    cache_dir: Path | None = None,
+) -> Scene:
+    """Decompose (cached), build and compile the scene; the MJCF is cached per pair."""
+    t0 = time.perf_counter()
+    physics = physics or PhysicsConfig()
+    decomposition = decomposition or DecompositionConfig()
+    cache = cache_dir or default_cache_dir()
+    folder = cache / "scenes" / scene_key(obj, decomposition, gripper, physics)
+    xml_path = folder / "scene.xml"
+    meta_path = folder / "scene.json"
+    if xml_path.exists() and meta_path.exists():
+        model = mujoco.MjModel.from_xml_path(str(xml_path))
+        meta = json.loads(meta_path.read_text())
+        return Scene(model, str(xml_path), True, meta["hulls"], meta["mass_kg"], time.perf_counter() - t0,
+                     meta["decomposition_seconds"], True)
+    dec: Decomposition = decompose(obj, decomposition, cache_dir=cache)
+    folder.mkdir(parents=True, exist_ok=True)
+    visual = folder / "object_visual.stl"
+    atomic_write_bytes(visual, trimesh.exchange.stl.export_stl(obj.mesh))
+    spec = build_scene_spec(obj, dec.hulls, gripper, physics, visual_file=visual.name)
+    spec.modelfiledir = str(folder)
+    model = spec.compile()
+    atomic_write_bytes(xml_path, spec.to_xml().encode())
+    meta = {
+        "hulls": len(dec.hulls),
+        "mass_kg": float(model.body_mass[model.body(OBJECT_BODY).id]),
+        "decomposition_seconds": dec.seconds,
+        "object": obj.path,
+        "gripper": gripper.name,
+        "scale": obj.scale,
+    }
+    atomic_write_bytes(meta_path, json.dumps(meta, indent=2).encode())
+    return Scene(model, str(xml_path), False, meta["hulls"], meta["mass_kg"], time.perf_counter() - t0,
+                 dec.seconds, dec.cached)
