@@ -1,0 +1,766 @@
+"""GPD-style grasp candidates, vectorised in numpy: mesh + hand geometry → list of :class:`Candidate`.
+
+The first pipeline stage. It ports the candidate search of GPD (atenpas/gpd) and adds inner grasps,
+centring and de-duplication:
+
+1. Sample the mesh surface (area-weighted) into points with outward normals; voxelise them.
+2. At each sample point, a local frame from the normals within ``nn_radius``: M = Σ n nᵀ; the
+   eigenvector of the largest eigenvalue is the surface normal, of the smallest the curvature axis.
+3. Every (sample, orientation) pair is a *group*. Its neighbourhood is expressed in the hand frame
+   (g_ref axes: X hand axis, Y closing axis, Z from the fingertips to the palm). The points are
+   binned along Y; per (group, bin) the highest point is all the collision test needs, because each
+   finger is a column from its tip up to the palm and the palm a slab above the palm face. From these
+   maxima the deepest collision-free insertion of every lateral placement follows at once.
+4. Outer grasps (fingers open): the middle free placement, pushed as deep as it stays free (GPD),
+   then shifted along Y so both pads are equidistant from the points between them (centred).
+   Inner grasps (fingers closed, inserted into an opening): the closing axis is the wall's normal;
+   viable when the closed fingers fit and both walls at pad height lie within the opening stroke.
+
+Frames: the hand pose in the object is ``gripper_in_object`` (g_ref → object); the physics stage
+uses its inverse, ``object_in_gripper``. Quaternions are wxyz.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import os
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Literal, cast, get_args
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from pbss_engine.errors import ConfigError, InputError
+from pbss_engine.gripper import HandGeometry
+from pbss_engine.transforms import Pose
+
+GraspMode = Literal["outer", "inner"]
+ModeRequest = Literal["outer", "inner", "both"]
+GRASP_MODES: tuple[GraspMode, ...] = get_args(GraspMode)
+MODE_REQUESTS: tuple[ModeRequest, ...] = get_args(ModeRequest)
+
+F32 = NDArray[np.float32]
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+
+_BIN = 0.001  # lateral bin width [m] of the collision maxima (adds ≤ 1 mm of clearance)
+_CHUNK_PAIRS = 1_500_000  # (sample, point) pairs per chunk: bounds memory, not speed
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    """Options of the candidate sampler; GPD's defaults where GPD has the option. Lengths in metres."""
+
+    num_samples: int = 300  # sample points (local frames) drawn from the voxelised cloud
+    num_orientations: int = 8  # hand rotations per sample (outer: −90°…+90° about the curvature axis)
+    num_finger_placements: int = 10  # lateral hand positions tried per orientation
+    nn_radius: float = 0.01  # neighbourhood of the local frame
+    voxel: float = 0.003  # voxel edge of the point cloud; 0 keeps the raw surface samples
+    num_points: int = 20000  # surface samples before voxelising
+    min_points: int = 6  # points required between the fingers (outer) or on each wall (inner: 1)
+    init_bite: float = 0.01  # outer grasps: the fingertips at least this far past the sample
+    clearance: float = 0.001  # free space kept around fingers and palm
+    grasp_mode: ModeRequest = "both"
+    seed: int = 0
+    antipodal_deg: float = 5.0  # the pads' first contacts face them on average within this [deg]
+    contact_cone_deg: float = 30.0  # ... and most of them lie within this cone [deg]
+    contact_tol: float = 0.001  # points this close to the extreme along Y are first contacts
+    dedup_pos: float = 0.001  # poses closer than this [m] ...
+    dedup_angle_deg: float = 3.0  # ... and this [deg] are one candidate
+
+    def __post_init__(self) -> None:
+        _check_config(self)
+
+    def modes(self) -> tuple[GraspMode, ...]:
+        return GRASP_MODES if self.grasp_mode == "both" else (cast(GraspMode, self.grasp_mode),)
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @staticmethod
+    def from_json(d: dict[str, Any]) -> SamplerConfig:
+        known = {f.name for f in fields(SamplerConfig)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ConfigError(f"unknown sampler option(s) {unknown}: valid options are {sorted(known)}")
+        return SamplerConfig(**d)
+
+
+def _check_config(c: SamplerConfig) -> None:
+    if c.grasp_mode not in MODE_REQUESTS:
+        raise ConfigError(f"grasp_mode '{c.grasp_mode}' is unknown: choose one of {', '.join(MODE_REQUESTS)}")
+    for name in ("num_samples", "num_orientations", "num_finger_placements", "num_points"):
+        if int(getattr(c, name)) < 1:
+            raise ConfigError(f"{name} must be ≥ 1, got {getattr(c, name)}")
+    positive = ("nn_radius", "dedup_pos", "dedup_angle_deg", "antipodal_deg", "contact_cone_deg",
+                "contact_tol")
+    for name in positive:
+        if not float(getattr(c, name)) > 0.0:
+            raise ConfigError(f"{name} must be > 0, got {getattr(c, name)}")
+    for name in ("voxel", "init_bite", "clearance"):
+        if not float(getattr(c, name)) >= 0.0:
+            raise ConfigError(f"{name} must be ≥ 0, got {getattr(c, name)}")
+    if c.min_points < 1:
+        raise ConfigError(f"min_points must be ≥ 1, got {c.min_points}")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One grasp proposal.
+
+    object_in_gripper: the object's pose in g_ref (what the physics stage places); gripper_in_object
+    its inverse. width [m]: outer, the extent of the object between the pads along Y; inner, the
+    distance between the two walls along Y. sample_point [m]: the surface point, object frame.
+    """
+
+    id: str
+    mode: GraspMode
+    width: float
+    object_in_gripper: Pose
+    gripper_in_object: Pose
+    sample_point: tuple[float, float, float]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "mode": self.mode,
+            "width": self.width,
+            "object_in_gripper": self.object_in_gripper.to_json(),
+            "gripper_in_object": self.gripper_in_object.to_json(),
+            "sample_point": list(self.sample_point),
+        }
+
+    @staticmethod
+    def from_json(d: dict[str, Any]) -> Candidate:
+        mode = d["mode"]
+        if mode not in GRASP_MODES:
+            raise InputError(f"candidate '{d.get('id')}' has mode '{mode}': expected one of {GRASP_MODES}")
+        oig = Pose.from_json(d["object_in_gripper"])
+        gio = Pose.from_json(d["gripper_in_object"]) if "gripper_in_object" in d else oig.inverse()
+        sp = d.get("sample_point", [float("nan")] * 3)
+        return Candidate(
+            id=str(d["id"]),
+            mode=mode,
+            width=float(d["width"]),
+            object_in_gripper=oig,
+            gripper_in_object=gio,
+            sample_point=(float(sp[0]), float(sp[1]), float(sp[2])),
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# Point cloud and local frames
+
+
+def surface_cloud(
+    mesh: trimesh.Trimesh, *, num_points: int, voxel: float, rng: np.random.Generator
+) -> tuple[F64, F64]:
+    """Area-weighted surface samples with outward face normals, voxelised (centroid per voxel).
+
+    Returns points (n, 3) [m] and unit normals (n, 3).
+    """
+    tri = np.asarray(mesh.triangles, dtype=float)
+    area = np.asarray(mesh.area_faces, dtype=float)
+    cdf = np.cumsum(area)
+    face = np.minimum(np.searchsorted(cdf, rng.random(num_points) * cdf[-1], side="right"), len(area) - 1)
+    uv = rng.random((num_points, 2))
+    flip = uv.sum(axis=1) > 1.0
+    uv[flip] = 1.0 - uv[flip]
+    t = tri[face]
+    pts = t[:, 0] + uv[:, :1] * (t[:, 1] - t[:, 0]) + uv[:, 1:] * (t[:, 2] - t[:, 0])
+    nrm = np.asarray(mesh.face_normals, dtype=float)[face]
+    if voxel <= 0.0:
+        return pts, nrm
+    key = np.floor(pts / voxel).astype(np.int64)
+    key -= key.min(axis=0)
+    span = key.max(axis=0) + 1
+    flat = (key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]
+    _, inv, cnt = np.unique(flat, return_inverse=True, return_counts=True)
+    vp = np.stack([np.bincount(inv, pts[:, k]) for k in range(3)], axis=1) / cnt[:, None]
+    # each voxel keeps the normal of its sample nearest the centroid: averaging would invent
+    # bisector normals at edges, which look antipodal across a box's diagonal
+    d2 = np.einsum("ij,ij->i", pts - vp[inv], pts - vp[inv])
+    order = np.lexsort((d2, inv))
+    first = order[np.concatenate([[True], inv[order][1:] != inv[order][:-1]])]
+    return vp, nrm[first]
+
+
+def local_frames(
+    points: F64, normals: F64, tree: cKDTree, idx: I64, nn_radius: float
+) -> tuple[F64, F64]:
+    """GPD's local frames at points[idx]: (normal, curvature axis), each (s, 3), from M = Σ n nᵀ."""
+    nbrs = tree.query_ball_point(points[idx], nn_radius)
+    counts = np.fromiter((len(n) for n in nbrs), dtype=np.int64, count=len(nbrs))
+    flat = np.fromiter((j for n in nbrs for j in n), dtype=np.int64, count=int(counts.sum()))
+    owner = np.repeat(np.arange(len(idx)), counts)
+    n = normals[flat]
+    m = np.einsum("ki,kj->kij", n, n).reshape(-1, 9)
+    mm = np.stack([np.bincount(owner, m[:, k], minlength=len(idx)) for k in range(9)], axis=1)
+    _, vec = np.linalg.eigh(mm.reshape(-1, 3, 3))
+    normal = vec[:, :, 2]
+    mean_n = np.stack([np.bincount(owner, n[:, k], minlength=len(idx)) for k in range(3)], axis=1)
+    sign = np.where(np.einsum("ki,ki->k", normal, mean_n) < 0.0, -1.0, 1.0)
+    return normal * sign[:, None], vec[:, :, 0]
+
+
+# ---------------------------------------------------------------------------------------------
+# The search
+
+
+@dataclass(frozen=True)
+class _ModeGeometry:
+    """One grasp mode as the search sees it, in g_ref (lengths [m])."""
+
+    mode: GraspMode
+    tip_z: float  # lowest fingertip z
+    palm_z: float
+    finger_bands: tuple[tuple[float, float], ...]  # occupied Y intervals relative to the hand centre
+    placements: F64  # lateral hand centres relative to the sample point
+    depth_range: tuple[float, float]  # origin depth below the sample: (min, preferred max)
+    half_x: float  # finger half extent along X
+    palm_half: tuple[float, float]
+    pad_band: tuple[float, float]  # pad z extent (inner grasps: where the walls are measured)
+    max_width: float
+
+
+def _mode_geometry(mode: GraspMode, hand: HandGeometry, cfg: SamplerConfig) -> _ModeGeometry:
+    w, fw, clr = hand.max_opening, hand.finger_width, cfg.clearance
+    p = cfg.num_finger_placements
+    if mode == "outer":
+        bands = ((w / 2.0, w / 2.0 + fw), (-w / 2.0 - fw, -w / 2.0))
+        placements = np.linspace(-w / 2.0, w / 2.0, p)
+        depth = (cfg.init_bite + hand.tip_z_open, hand.palm_z)
+        tip = hand.tip_z_open
+    else:
+        f_in = hand.min_opening / 2.0 + fw
+        bands = ((-f_in, f_in),)  # type: ignore[assignment]
+        placements = np.linspace(f_in + clr + _BIN, max(w - f_in, f_in + clr + _BIN), p)
+        depth = (0.0, 0.0)  # pads level with the sample point
+        tip = hand.tip_z_closed
+    return _ModeGeometry(
+        mode=mode,
+        tip_z=tip,
+        palm_z=hand.palm_z,
+        finger_bands=tuple((lo - clr, hi + clr) for lo, hi in bands),
+        placements=placements,
+        depth_range=depth,
+        half_x=hand.hand_height / 2.0 + clr,
+        palm_half=(hand.palm_half_extent[0] + clr, hand.palm_half_extent[1] + clr),
+        pad_band=hand.pad_z,
+        max_width=w,
+    )
+
+
+@dataclass(frozen=True)
+class _Found:
+    """Viable grasps of one mode, as arrays: group, contact axis, centre y, depth, width."""
+
+    group: I64
+    axis: F64  # (n, 3) antipodal axis of the contacts in the sample's basis
+    centre: F64
+    depth: F64
+    width: F64
+    off_centre: F64  # remaining off-centring after centring [m] (0 unless the centred hand collides)
+    gpd_off_centre: F64  # off-centring of GPD's middle placement [m]
+
+
+def _rotations(mode: GraspMode, k: int) -> F64:
+    """(k, 3, 3): rows give the hand's (x, y, z) in the sample's (curvature, tangent, normal) basis."""
+    if mode == "outer":
+        th = np.linspace(-np.pi / 2.0, np.pi / 2.0, k + 1)[:k] if k > 1 else np.zeros(1)
+        c, s = np.cos(th), np.sin(th)
+        o, z = np.ones_like(th), np.zeros_like(th)
+        return np.stack([np.stack([o, z, z], -1), np.stack([z, c, s], -1), np.stack([z, -s, c], -1)], 1)
+    th = np.linspace(-np.pi, np.pi, k + 1)[:k]
+    c, s = np.cos(th), np.sin(th)
+    z = np.zeros_like(th)
+    return np.stack([np.stack([-s, c, z], -1), np.stack([z, z, z + 1.0], -1), np.stack([c, s, z], -1)], 1)
+
+
+def _hand_points(base: F32, nbase: F32, owner: I64, geo: _ModeGeometry, rot: F64) -> _Points:
+    """The points each (sample, orientation) group's hand can touch, in that group's hand frame.
+
+    The coordinate that the orientation leaves unchanged (outer: x along the curvature axis; inner:
+    y along the normal) is cropped first, so the k-fold expansion only touches reachable points.
+    """
+    k = rot.shape[0]
+    a, b, e = base[:, 0], base[:, 1], base[:, 2]
+    r = rot.astype(np.float32)
+    d_hi = geo.depth_range[1]
+    z_palm = geo.palm_z - d_hi - 2.0 * _BIN  # nothing lower can touch the palm
+    if geo.mode == "outer":
+        ax = np.abs(a)
+        f_idx = np.flatnonzero(ax <= geo.half_x)
+        q_idx = np.flatnonzero((ax > geo.half_x) & (ax <= geo.palm_half[0]))
+    else:
+        lo = float(geo.placements.min()) + geo.finger_bands[0][0] - _BIN
+        hi = float(geo.placements.max()) + geo.finger_bands[0][1] + _BIN
+        f_idx = np.flatnonzero((e >= lo) & (e <= hi))
+        q_idx = np.flatnonzero(np.hypot(a, b) >= z_palm)
+    kk = np.arange(k)[:, None]
+
+    def expand(ix: I64) -> tuple[F32, F32, F32]:
+        ai, bi, ei = a[ix][None, :], b[ix][None, :], e[ix][None, :]
+        xyz = [r[:, i, 0:1] * ai + r[:, i, 1:2] * bi + r[:, i, 2:3] * ei for i in range(3)]
+        return xyz[0], xyz[1], xyz[2]
+
+    fx, fy, fz = expand(f_idx)
+    fgrp = owner[f_idx][None, :] * k + kk
+    if geo.mode == "inner":  # the cropped coordinate was y; crop x now
+        m = np.abs(fx) <= geo.half_x
+        fy, fz, fgrp = fy[m], fz[m], fgrp[m]
+        f_pt = np.broadcast_to(f_idx[None, :], m.shape)[m]
+    else:
+        fy, fz, fgrp = fy.ravel(), fz.ravel(), fgrp.ravel()
+        f_pt = np.broadcast_to(f_idx[None, :], (k, len(f_idx))).ravel()
+    qx, qy, qz = expand(q_idx)
+    qm = (qz >= z_palm) & (np.abs(qx) <= geo.palm_half[0])
+    qgrp = (owner[q_idx][None, :] * k + kk)[qm]
+    return _Points(
+        y=fy, z=fz, grp=fgrp, pt=f_pt, palm_y=qy[qm], palm_z=qz[qm], palm_grp=qgrp, nbase=nbase
+    )
+
+
+def _group_points(
+    base: F32, nbase: F32, *, starts: I64, counts: I64, group_sample: I64, group_rot: F64, geo: _ModeGeometry
+) -> _Points:
+    """Like :func:`_hand_points` for arbitrary groups: group g = every point of sample
+    group_sample[g], seen through its own rotation group_rot[g] (rows: hand x, y, z in the basis)."""
+    cnt = counts[group_sample]
+    grp = np.repeat(np.arange(len(group_sample)), cnt)
+    first = np.repeat(starts[group_sample] - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+    row = first + np.arange(int(cnt.sum()))
+    r = group_rot.astype(np.float32)[grp]
+    v = base[row]
+    x, y, z = (np.einsum("mj,mj->m", r[:, i], v) for i in range(3))
+    ax = np.abs(x)
+    f = ax <= geo.half_x
+    z_palm = geo.palm_z - geo.depth_range[1] - 2.0 * _BIN
+    q = ~f & (ax <= geo.palm_half[0]) & (z >= z_palm)
+    return _Points(
+        y=y[f], z=z[f], grp=grp[f], pt=row[f], palm_y=y[q], palm_z=z[q], palm_grp=grp[q], nbase=nbase
+    )
+
+
+@dataclass(frozen=True)
+class _Points:
+    y: F32  # finger-slab points: y, z in the group's frame, group id, row in base
+    z: F32
+    grp: I64
+    pt: I64
+    palm_y: F32  # points outside the finger slab that can only touch the palm
+    palm_z: F32
+    palm_grp: I64
+    nbase: F32  # (m, 3) point normals in each sample's basis
+
+
+def _search(pts: _Points, groups: int, group_rot: F64, geo: _ModeGeometry, cfg: SamplerConfig) -> _Found:
+    """Search one mode over groups (a sample seen through a hand rotation each).
+
+    pts: the points of every group in its hand frame; group_rot: (groups, 3, 3) each group's hand
+    axes (rows x, y, z) in its sample's (curvature, tangent, normal) basis.
+    """
+    d_lo, d_hi = geo.depth_range
+
+    reach = float(np.abs(geo.placements).max()) + max(
+        geo.palm_half[1], *(abs(v) for band in geo.finger_bands for v in band)
+    )
+    y0 = -reach - 2.0 * _BIN
+    nb = int(np.ceil(2.0 * (reach + 2.0 * _BIN) / _BIN)) + 1
+
+    def cells(y: F32, grp: I64) -> I64:
+        return np.asarray(grp * nb + np.clip(((y - y0) * (1.0 / _BIN)).astype(np.int64), 0, nb - 1))
+
+    fcell = cells(pts.y, pts.grp)
+    zf = np.full(groups * nb, -np.inf, np.float32)
+    np.maximum.at(zf, fcell, pts.z)
+    zp = zf.copy()
+    np.maximum.at(zp, cells(pts.palm_y, pts.palm_grp), pts.palm_z)
+    zf2, zp2 = zf.reshape(groups, nb), zp.reshape(groups, nb)
+
+    def bin_of(v: F64 | float) -> Any:
+        return np.floor((np.asarray(v) - y0) / _BIN).astype(np.int64)
+
+    def free_depth(centre: F64, rows: I64) -> F64:
+        """Deepest origin depth at which the hand centred at `centre` (per row) stays free."""
+        top = np.full(len(rows), -np.inf)
+        for lo, hi in geo.finger_bands:
+            top = np.maximum(top, _window_max(zf2, rows, bin_of(centre + lo), bin_of(centre + hi)))
+        top_p = _window_max(zp2, rows, bin_of(centre - geo.palm_half[1]), bin_of(centre + geo.palm_half[1]))
+        return np.asarray(np.minimum(geo.tip_z - top, geo.palm_z - top_p))
+
+    rows_all = np.arange(groups)
+    pl = geo.placements
+    deep = np.stack([free_depth(np.full(groups, c), rows_all) for c in pl], axis=1)  # (groups, p)
+    free = deep > d_lo
+    nfree = free.sum(axis=1)
+    ok = nfree > 0
+    rank = np.cumsum(free, axis=1)  # GPD's middle hand: the ceil(n/2)-th free placement
+    target = np.ceil(nfree / 2.0).astype(np.int64)
+    choice = np.argmax(free & (rank == target[:, None]), axis=1)
+    rows = rows_all[ok]
+    c0 = pl[choice[ok]]
+    d = np.minimum(deep[rows, choice[ok]] - 1e-6, d_hi)
+
+    # the points of each viable group, relative to the sample, lateral-shifted into its chosen hand
+    n = len(rows)
+    sel = np.full(groups, -1, dtype=np.int64)
+    sel[rows] = np.arange(n)
+    j_all = sel[pts.grp]
+    m = j_all >= 0
+    j_all = j_all[m]
+    y_all = pts.y[m].astype(np.float64) - c0[j_all]
+    z_all = pts.z[m].astype(np.float64)
+    ctx: dict[str, Any] = {
+        "pt": pts.pt[m], "n": n, "ymat": group_rot[rows, 1], "nbase": pts.nbase, "geo": geo, "cfg": cfg
+    }
+    if geo.mode == "outer":  # move the pads along Z onto the first contacts, within the free range
+        _, _, good, _, zc = _contacts(j_all, y_all, z_all + d[j_all], **ctx)
+        d = np.clip(d - np.where(good, zc, 0.0), d_lo, d)
+    lo, hi, good, axis, _ = _contacts(j_all, y_all, z_all + d[j_all], **ctx)
+    lo, hi = lo[good], hi[good]
+    rows, c0, d, axis = rows[good], c0[good], d[good], axis[good]
+    width = hi - lo
+    shift = (lo + hi) / 2.0
+    centre = c0 + shift
+    # keep the centred hand where it is still free at the same depth, else GPD's placement
+    still = free_depth(centre, rows) > d
+    centre = np.where(still, centre, c0)
+    off = np.where(still, 0.0, np.abs(shift))
+    if geo.mode == "inner":  # the closed fingers fit, and both walls lie within the stroke
+        valid = still & (width > 2.0 * geo.finger_bands[0][1]) & (width <= geo.max_width)
+    else:
+        valid = width <= geo.max_width
+    return _Found(
+        group=rows[valid],
+        axis=axis[valid] / np.maximum(np.linalg.norm(axis[valid], axis=1, keepdims=True), 1e-12),
+        centre=centre[valid],
+        depth=d[valid],
+        width=width[valid],
+        off_centre=off[valid],
+        gpd_off_centre=np.abs(shift)[valid],
+    )
+
+
+def _contacts(
+    j: I64, yy: F64, zz: F64, *,
+    pt: I64, n: int, ymat: F64, nbase: F32, geo: _ModeGeometry, cfg: SamplerConfig,
+) -> tuple[F64, F64, NDArray[np.bool_], F64, F64]:
+    """What the pads meet, per group: (lo, hi) extremes along Y, the antipodal test, the contacts'
+    axis (basis coords) and mean z. j: group row of each point; yy, zz: its g_ref y, z."""
+    if geo.mode == "outer":
+        half = geo.finger_bands[0][0]  # inner face of the left finger, clearance included
+        inside = (np.abs(yy) < half) & (zz >= geo.tip_z) & (zz <= geo.palm_z)
+    else:
+        inside = (zz >= geo.pad_band[0]) & (zz <= geo.pad_band[1])
+    j, yy, zz, pt = j[inside], yy[inside], zz[inside], pt[inside]
+    if geo.mode == "outer":
+        lo, hi = np.full(n, np.inf), np.full(n, -np.inf)
+        np.minimum.at(lo, j, yy)
+        np.maximum.at(hi, j, yy)
+        good = np.bincount(j, minlength=n) >= cfg.min_points
+    else:  # walls: the nearest points on either side of the closed fingers
+        neg, pos = yy < 0.0, yy > 0.0
+        lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+        np.maximum.at(lo, j[neg], yy[neg])
+        np.minimum.at(hi, j[pos], yy[pos])
+        good = np.isfinite(lo) & np.isfinite(hi)
+    # antipodal: on each side the points the pads touch first (within contact_tol of the extreme)
+    # mostly lie within contact_cone_deg of ±Y, and the mean normal of those within antipodal_deg
+    nrm = nbase[pt]
+    ny = np.einsum("ni,ni->n", nrm, ymat[j].astype(np.float32))
+    sign = 1.0 if geo.mode == "outer" else -1.0
+    cos_a = np.cos(np.deg2rad(cfg.antipodal_deg))
+    cos_c = np.cos(np.deg2rad(cfg.contact_cone_deg))
+    axis = np.zeros((n, 3))
+    zsum, zcnt = np.zeros(n), np.zeros(n)
+    for side, edge in ((1.0, hi), (-1.0, lo)):
+        at = np.abs(yy - edge[j]) <= cfg.contact_tol
+        ja = j[at]
+        facing = sign * side * ny[at] >= cos_c
+        cnt = np.bincount(ja, minlength=n)
+        good &= 2 * np.bincount(ja, facing, minlength=n) >= cnt
+        jf, nf = ja[facing], nrm[at][facing]
+        mean = np.stack([np.bincount(jf, nf[:, i], minlength=n) for i in range(3)], axis=1).astype(float)
+        mean *= sign * side / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
+        good &= np.einsum("ni,ni->n", mean, ymat) >= cos_a
+        axis += mean  # the antipodal axis: mean contact normal on +Y minus that on −Y
+        zsum += np.bincount(ja, zz[at], minlength=n) / np.maximum(cnt, 1)
+        zcnt += cnt > 0
+    return lo, hi, good, axis, zsum / np.maximum(zcnt, 1)
+
+
+def _window_max(a: NDArray[np.float32], rows: I64, b0: Any, b1: Any) -> F64:
+    """max of a[rows, b0:b1+1] per row; b0, b1 scalars or per-row arrays of bin indices."""
+    nb = a.shape[1]
+    b0 = np.clip(np.broadcast_to(b0, rows.shape), 0, nb - 1)
+    b1 = np.clip(np.broadcast_to(b1, rows.shape), 0, nb - 1)
+    if b0.size and np.all(b0 == b0.flat[0]) and np.all(b1 == b1.flat[0]):
+        return np.asarray(a[rows, int(b0.flat[0]) : int(b1.flat[0]) + 1].max(axis=1, initial=-np.inf), float)
+    width = int((b1 - b0).max()) + 1 if b0.size else 1
+    idx = b0[:, None] + np.arange(width)[None, :]
+    vals = a[rows[:, None], np.minimum(idx, nb - 1)]
+    vals = np.where(idx <= b1[:, None], vals, -np.inf)
+    return np.asarray(vals.max(axis=1, initial=-np.inf), float)
+
+
+@dataclass(frozen=True)
+class SampleResult:
+    """Candidates and what it took: cloud size, samples drawn, off-centring per candidate [m]."""
+
+    candidates: tuple[Candidate, ...]
+    num_points: int
+    num_samples: int
+    off_centre: tuple[float, ...]  # after centring, per candidate (same order)
+    gpd_off_centre: tuple[float, ...]  # of GPD's middle placement, per candidate
+
+    def count(self, mode: GraspMode) -> int:
+        return sum(1 for c in self.candidates if c.mode == mode)
+
+
+def sample_candidates(
+    mesh: trimesh.Trimesh,
+    hand: HandGeometry,
+    config: SamplerConfig,
+    *,
+    rng: np.random.Generator | None = None,
+) -> list[Candidate]:
+    """Grasp candidates on a mesh (metres, object frame) for a hand; deterministic for a seed.
+
+    rng: defaults to ``np.random.default_rng(config.seed)``.
+    """
+    return list(search_candidates(mesh, hand, config, rng=rng).candidates)
+
+
+def search_candidates(
+    mesh: trimesh.Trimesh,
+    hand: HandGeometry,
+    config: SamplerConfig,
+    *,
+    rng: np.random.Generator | None = None,
+) -> SampleResult:
+    """:func:`sample_candidates` with the statistics the benchmark reports."""
+    rng = np.random.default_rng(config.seed) if rng is None else rng
+    pts, nrm = surface_cloud(mesh, num_points=config.num_points, voxel=config.voxel, rng=rng)
+    tree = cKDTree(pts)
+    idx = np.asarray(rng.choice(len(pts), size=min(config.num_samples, len(pts)), replace=False), np.int64)
+    normal, curv = local_frames(pts, nrm, tree, idx, config.nn_radius)
+    tangent = np.cross(normal, curv)
+    basis = np.stack([curv, tangent, normal], axis=1)  # (s, 3, 3): rows c, t, n
+    centres = pts[idx]
+
+    geos = [_mode_geometry(m, hand, config) for m in config.modes()]
+    rots = {g.mode: _rotations(g.mode, config.num_orientations) for g in geos}
+    reach_y = max(float(np.abs(g.placements).max()) + g.palm_half[1] + hand.outer_diameter for g in geos)
+    reach_z = hand.hand_depth + hand.max_opening
+    radius = float(np.sqrt(reach_y**2 + hand.palm_half_extent[0] ** 2 + reach_z**2))
+    if float(np.linalg.norm(np.ptp(pts, axis=0))) <= radius:  # every point is in every neighbourhood
+        counts = np.full(len(idx), len(pts), dtype=np.int64)
+        flat = np.tile(np.arange(len(pts)), len(idx))
+    else:
+        nbrs = tree.query_ball_point(centres, radius)
+        counts = np.fromiter((len(n) for n in nbrs), dtype=np.int64, count=len(nbrs))
+        flat = np.fromiter(itertools.chain.from_iterable(nbrs), dtype=np.int64, count=int(counts.sum()))
+    starts = np.concatenate([[0], np.cumsum(counts)])
+
+    # per mode: (sample row, hand axes in the basis, centre, depth, width, off-centring, GPD's)
+    found: dict[GraspMode, list[tuple[Any, ...]]] = {g.mode: [] for g in geos}
+    s0 = 0
+    while s0 < len(idx):
+        s1 = s0 + 1
+        while s1 < len(idx) and starts[s1 + 1] - starts[s0] <= _CHUNK_PAIRS:
+            s1 += 1
+        sl = flat[starts[s0] : starts[s1]]
+        owner = np.repeat(np.arange(s1 - s0), counts[s0:s1])
+        off = (pts[sl] - centres[s0:s1][owner]).astype(np.float32)
+        bs = basis[s0:s1].astype(np.float32)[owner]
+        nl = nrm[sl].astype(np.float32)
+        base = np.stack([np.einsum("mj,mj->m", bs[:, i], off) for i in range(3)], axis=1)
+        nbase = np.stack([np.einsum("mj,mj->m", bs[:, i], nl) for i in range(3)], axis=1)
+        local_starts = starts[s0:s1] - starts[s0]
+        for g in geos:
+            rot = rots[g.mode]
+            k = len(rot)
+            group_rot = np.tile(rot, (s1 - s0, 1, 1))
+            f1 = _search(_hand_points(base, nbase, owner, g, rot), len(group_rot), group_rot, g, config)
+            # pass 2: turn each hand so its closing axis is the contacts' antipodal axis, search again
+            refined = _align_y(group_rot[f1.group], f1.axis)
+            gs = f1.group // k
+            f2 = _search(
+                _group_points(
+                    base, nbase, starts=local_starts, counts=counts[s0:s1], group_sample=gs,
+                    group_rot=refined, geo=g,
+                ),
+                len(refined), refined, g, config,
+            )
+            found[g.mode].append(
+                (gs[f2.group] + s0, refined[f2.group], f2.centre, f2.depth, f2.width, f2.off_centre,
+                 f2.gpd_off_centre)
+            )
+        s0 = s1
+
+    cands: list[Candidate] = []
+    off_c: list[float] = []
+    gpd_c: list[float] = []
+    for g in geos:
+        smp, hand_rot, centre, depth, width, off_cen, gpd_cen = (
+            np.concatenate(col) for col in zip(*found[g.mode], strict=True)
+        )
+        axes = np.einsum("nij,njk->nik", hand_rot, basis[smp])  # rows X, Y, Z in the object frame
+        rot_obj = np.transpose(axes, (0, 2, 1))  # columns: g_ref axes in the object frame
+        origin = centres[smp] + centre[:, None] * axes[:, 1] - depth[:, None] * axes[:, 2]
+        keep = _dedup(origin, axes, config)
+        cands.extend(_make(g.mode, rot_obj[keep], origin[keep], width[keep], centres[smp[keep]]))
+        off_c.extend(off_cen[keep].tolist())
+        gpd_c.extend(gpd_cen[keep].tolist())
+    return SampleResult(tuple(cands), len(pts), len(idx), tuple(off_c), tuple(gpd_c))
+
+
+def _align_y(rot: F64, axis: F64) -> F64:
+    """Rotations (n, 3, 3) (rows x, y, z) turned the least so that y becomes `axis` (n, 3)."""
+    y = axis
+    z = rot[:, 2] - np.einsum("ni,ni->n", rot[:, 2], y)[:, None] * y
+    z /= np.linalg.norm(z, axis=1, keepdims=True)
+    return np.stack([np.cross(y, z), y, z], axis=1)
+
+
+def _dedup(origin: F64, axes: F64, cfg: SamplerConfig) -> I64:
+    """Indices of the poses kept: of any two within both tolerances, the later one goes."""
+    if len(origin) < 2:
+        return np.arange(len(origin))
+    ang = np.deg2rad(cfg.dedup_angle_deg)
+    feat = np.concatenate([origin / cfg.dedup_pos, axes[:, 1] / ang, axes[:, 2] / ang], axis=1)
+    pairs = cKDTree(feat).query_pairs(1.0, p=np.inf, output_type="ndarray")
+    drop = np.zeros(len(origin), bool)
+    if len(pairs):
+        drop[pairs.max(axis=1)] = True
+    return np.flatnonzero(~drop)
+
+
+def _quat_from_mats(r: F64) -> F64:
+    """wxyz (n, 4), w ≥ 0, from rotation matrices (n, 3, 3); vectorised Shepperd."""
+    tr = np.trace(r, axis1=1, axis2=2)
+    diag = np.stack([tr, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], axis=1)
+    best = np.argmax(diag, axis=1)
+    q = np.empty((len(r), 4))
+    rows = np.arange(len(r))
+    for b in range(4):
+        m = rows[best == b]
+        rr = r[m]
+        if b == 0:
+            s = 2.0 * np.sqrt(1.0 + tr[m])
+            q[m] = np.stack([0.25 * s, (rr[:, 2, 1] - rr[:, 1, 2]) / s, (rr[:, 0, 2] - rr[:, 2, 0]) / s,
+                             (rr[:, 1, 0] - rr[:, 0, 1]) / s], 1)
+        elif b == 1:
+            s = 2.0 * np.sqrt(1.0 + rr[:, 0, 0] - rr[:, 1, 1] - rr[:, 2, 2])
+            q[m] = np.stack([(rr[:, 2, 1] - rr[:, 1, 2]) / s, 0.25 * s, (rr[:, 0, 1] + rr[:, 1, 0]) / s,
+                             (rr[:, 0, 2] + rr[:, 2, 0]) / s], 1)
+        elif b == 2:
+            s = 2.0 * np.sqrt(1.0 + rr[:, 1, 1] - rr[:, 0, 0] - rr[:, 2, 2])
+            q[m] = np.stack([(rr[:, 0, 2] - rr[:, 2, 0]) / s, (rr[:, 0, 1] + rr[:, 1, 0]) / s, 0.25 * s,
+                             (rr[:, 1, 2] + rr[:, 2, 1]) / s], 1)
+        else:
+            s = 2.0 * np.sqrt(1.0 + rr[:, 2, 2] - rr[:, 0, 0] - rr[:, 1, 1])
+            q[m] = np.stack([(rr[:, 1, 0] - rr[:, 0, 1]) / s, (rr[:, 0, 2] + rr[:, 2, 0]) / s,
+                             (rr[:, 1, 2] + rr[:, 2, 1]) / s, 0.25 * s], 1)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return np.asarray(q * np.where(q[:, :1] < 0.0, -1.0, 1.0))
+
+
+def _make(mode: GraspMode, rot: F64, origin: F64, width: F64, sample: F64) -> list[Candidate]:
+    """Candidates from gripper-in-object rotations (n, 3, 3) and origins (n, 3)."""
+    q = _quat_from_mats(rot)
+    inv_q = q * np.array([1.0, -1.0, -1.0, -1.0])
+    inv_p = -np.einsum("nji,nj->ni", rot, origin)  # −Rᵀ p
+    out = []
+    seen: set[str] = set()
+    cols = (q, origin, inv_q, inv_p, width, sample)
+    for qi, pi, iqi, ipi, wi, si in zip(*(c.tolist() for c in cols), strict=True):
+        cid = _candidate_id(mode, pi, qi, seen)
+        out.append(
+            Candidate(
+                id=cid,
+                mode=mode,
+                width=wi,
+                object_in_gripper=Pose(tuple(ipi), tuple(iqi)),  # type: ignore[arg-type]
+                gripper_in_object=Pose(tuple(pi), tuple(qi)),  # type: ignore[arg-type]
+                sample_point=tuple(si),  # type: ignore[arg-type]
+            )
+        )
+    return out
+
+
+def _candidate_id(mode: GraspMode, pos: list[float], quat: list[float], seen: set[str]) -> str:
+    """A short hash of the mode and the pose rounded to 0.1 mm / 1e-4: stable for a seed."""
+    key = f"{mode}:" + ",".join(f"{v:.4f}" for v in (*[p * 10.0 for p in pos], *quat))
+    base = f"{mode[0]}{hashlib.sha1(key.encode()).hexdigest()[:9]}"
+    cid, n = base, 1
+    while cid in seen:
+        cid, n = f"{base}-{n}", n + 1
+    seen.add(cid)
+    return cid
+
+
+# ---------------------------------------------------------------------------------------------
+# candidates.json
+
+
+def save_candidates(
+    path: str | os.PathLike[str],
+    candidates: list[Candidate] | tuple[Candidate, ...],
+    *,
+    object_path: str,
+    gripper_name: str,
+    scale: float,
+    config: SamplerConfig | None = None,
+) -> Path:
+    """Write candidates.json atomically (tmp file then os.replace); returns the path."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    doc: dict[str, Any] = {
+        "object": str(object_path),
+        "gripper": gripper_name,
+        "scale": float(scale),
+        "counts": {m: sum(1 for c in candidates if c.mode == m) for m in GRASP_MODES},
+        "candidates": [c.to_json() for c in candidates],
+    }
+    if config is not None:
+        doc["config"] = config.to_json()
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(doc, indent=1))
+    os.replace(tmp, p)
+    return p
+
+
+@dataclass(frozen=True)
+class CandidateFile:
+    """What candidates.json holds."""
+
+    object: str
+    gripper: str
+    scale: float
+    candidates: tuple[Candidate, ...]
+    config: SamplerConfig | None
+
+
+def load_candidates(path: str | os.PathLike[str]) -> CandidateFile:
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"candidates file '{p}' does not exist: run  pbss sample OBJECT --out {p}  first")
+    try:
+        doc = json.loads(p.read_text())
+        cands = tuple(Candidate.from_json(c) for c in doc["candidates"])
+        return CandidateFile(
+            object=str(doc["object"]),
+            gripper=str(doc["gripper"]),
+            scale=float(doc["scale"]),
+            candidates=cands,
+            config=SamplerConfig.from_json(doc["config"]) if "config" in doc else None,
+        )
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+        raise InputError(f"'{p}' is not a candidates file ({type(e).__name__}: {e})") from None
