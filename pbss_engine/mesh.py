@@ -286,3 +286,16 @@ def decompose(obj: ObjectMesh, cfg: DecompositionConfig, *, cache_dir: Path | No
     np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
     atomic_write_bytes(file, buf.getvalue())
     return Decomposition(hulls, str(file), False, time.perf_counter() - t0)
+
+
+def object_from_trimesh(mesh: trimesh.Trimesh, *, name: str = "generated") -> ObjectMesh:
+    """An in-memory mesh (already in metres) as an ObjectMesh; its digest hashes the geometry."""
+    m = mesh.copy()
+    _repair(m)
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(m.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(m.faces, dtype=np.int64).tobytes())
+    return ObjectMesh(
+        path=name, mesh=m, scale=1.0, scale_reason="in-memory mesh, metres",
+        digest=h.hexdigest(), watertight=bool(m.is_watertight),
+    )

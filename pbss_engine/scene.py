@@ -115,6 +115,7 @@ class SceneIds:
     lift_qpos: int
     hold_weld: int
     anchor_mocap: int
+    contact_sensors: tuple[int, int, int]  # sensordata address of left, right, palm (4 each)
 
     @staticmethod
     def of(m: mujoco.MjModel) -> SceneIds:
@@ -131,6 +132,11 @@ class SceneIds:
             lift_qpos=int(m.jnt_qposadr[m.joint(GRIPPER_PREFIX + LIFT_JOINT).id]),
             hold_weld=m.equality(HOLD_WELD).id,
             anchor_mocap=int(m.body_mocapid[anchor]),
+            contact_sensors=(
+                int(m.sensor_adr[m.sensor("left_contact").id]),
+                int(m.sensor_adr[m.sensor("right_contact").id]),
+                int(m.sensor_adr[m.sensor("palm_contact").id]),
+            ),
         )
 
 
@@ -276,3 +282,16 @@ def prepare_scene(
     atomic_write_bytes(meta_path, json.dumps(meta, indent=2).encode())
     return Scene(model, str(xml_path), False, meta["hulls"], meta["mass_kg"], time.perf_counter() - t0,
                  dec.seconds, dec.cached)
+
+
+def load_scene(xml_path: str | Path) -> Scene:
+    """A cached scene from its MJCF (and the ``scene.json`` beside it)."""
+    p = Path(xml_path)
+    model = mujoco.MjModel.from_xml_path(str(p))
+    meta_path = p.with_name("scene.json")
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    return Scene(
+        model, str(p), True, int(meta.get("hulls", 0)),
+        float(model.body_mass[model.body(OBJECT_BODY).id]), 0.0,
+        float(meta.get("decomposition_seconds", 0.0)), True,
+    )

@@ -1,0 +1,374 @@
+"""The ``pbss`` command line.
+
+Engine commands live here; the inspector (``pbss_viz``) adds its commands and run options as a
+plugin through the ``pbss.plugins`` entry point, so the engine never imports it. A plugin module
+may define ``add_commands(subparsers)``, ``add_run_options(parser)``, ``make_observer(args)``
+and ``run_interactive(args, cfg) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+from importlib.metadata import entry_points
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from pbss_engine import __version__
+from pbss_engine.errors import PbssError
+
+log = logging.getLogger("pbss")
+
+
+def _plugins() -> list[ModuleType]:
+    mods = []
+    for ep in entry_points(group="pbss.plugins"):
+        try:
+            mods.append(ep.load())
+        except ImportError as e:  # the viz extra is not installed: its commands are absent
+            log.debug("plugin %s unavailable: %s", ep.name, e)
+    return mods
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cache", type=Path, help="cache folder (default: $PBSS_CACHE or ~/.cache/pbss)")
+
+
+def _add_object_args(p: argparse.ArgumentParser, *, required: bool = True) -> None:
+    p.add_argument("object", nargs=None if required else "?", help="object mesh (OBJ or STL)")
+    p.add_argument("--gripper", default=None, help="gripper name (see `pbss grippers`), MJCF path or menagerie:<robot>")
+    p.add_argument("--scale", type=float, default=None, help="file units to metres (default: inferred, mm or m)")
+    p.add_argument("--fit", action="store_true", default=None, help="EGAD-style fit of the object to the gripper opening")
+    p.add_argument("--material", default=None, help="object material preset (density, friction)")
+
+
+def build_parser(plugins: list[ModuleType]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pbss",
+        description="PBSS: physics-based self-supervised grasp pose detection (sample, validate in MuJoCo, export).",
+    )
+    parser.add_argument("--version", action="version", version=f"pbss {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log more")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    sub.add_parser("grippers", help="list the built-in grippers").add_argument("--json", action="store_true")
+
+    p = sub.add_parser("prepare", help="convex-decompose an object and build its scene (cached)")
+    _add_object_args(p)
+    _add_common(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = sub.add_parser("sample", help="GPD-style grasp candidates from the CAD")
+    _add_object_args(p)
+    p.add_argument("--samples", type=int, default=None)
+    p.add_argument("--orientations", type=int, default=None)
+    p.add_argument("--grasp-mode", choices=["outer", "inner", "both"], default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--config", type=Path, default=None, help="JSON config (its sampler section)")
+    p.add_argument("--out", type=Path, default=Path("candidates.json"))
+
+    p = sub.add_parser("run", help="sample, validate every candidate in MuJoCo, score, export grasps.xml")
+    _add_object_args(p, required=False)
+    _add_common(p)
+    p.add_argument("--config", type=Path, default=None, help="JSON config; flags override it")
+    p.add_argument("--samples", type=int, default=None)
+    p.add_argument("--orientations", type=int, default=None)
+    p.add_argument("--grasp-mode", choices=["outer", "inner", "both"], default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--workers", type=int, default=None, help="threads (hmt); 0 = every core")
+    p.add_argument("--mode", choices=["hst", "hmt", "interactive"], default=None)
+    p.add_argument("--backend", choices=["threads", "processes"], default=None)
+    p.add_argument("--max-candidates", type=int, default=None, help="validate a seeded random subset")
+    p.add_argument("--gravity", default=None, help="gravity set: down, five or six")
+    p.add_argument("--out", type=Path, default=None, help="run folder (default: recordings/<object>-<gripper>)")
+    p.add_argument("--force", action="store_true", help="overwrite a finished or different run in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    for plugin in plugins:
+        if hasattr(plugin, "add_run_options"):
+            plugin.add_run_options(p)
+
+    p = sub.add_parser("rescore", help="re-label a saved run under new thresholds (no simulation)")
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--pos-th", type=float, default=None)
+    p.add_argument("--rot-th", type=float, default=None)
+    p.add_argument("--threshold", type=float, default=None)
+    p.add_argument("--discovered-threshold", type=float, default=None)
+    p.add_argument("--w-t", type=float, default=None, help="translation weight (rotation weight = 1 - w_t)")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("demo", help="the whole pipeline on a generated object, in a minute or two")
+    _add_common(p)
+    p.add_argument("--out", type=Path, default=Path("recordings/demo"))
+    p.add_argument("--gripper", default="franka_hand")
+
+    from pbss_engine import evaluate
+
+    evaluate.add_command(sub)
+    for plugin in plugins:
+        if hasattr(plugin, "add_commands"):
+            plugin.add_commands(sub)
+    return parser
+
+
+# -- commands -------------------------------------------------------------------------------------
+
+
+def cmd_grippers(args: argparse.Namespace) -> int:
+    from pbss_engine.gripper import gripper_names, load_gripper
+
+    rows = []
+    for name in gripper_names():
+        g = load_gripper(name)
+        rows.append({"name": name, "opening_mm": round(g.geometry.max_opening * 1000, 1), "force_n": g.force_n,
+                     "description": g.description})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(f"{'name':16s} {'opening':>9s} {'force':>7s}  description")
+        for r in rows:
+            print(f"{r['name']:16s} {r['opening_mm']:7.1f}mm {r['force_n']:5.0f} N  {r['description']}")
+        print("also: an MJCF path, or menagerie:<robot> (mujoco-menagerie; offline: MENAGERIE_ROOT)")
+    return 0
+
+
+def _run_config(args: argparse.Namespace) -> Any:
+    from pbss_engine.config import load_config
+
+    over: dict[str, Any] = {
+        "object": getattr(args, "object", None),
+        "gripper": getattr(args, "gripper", None),
+        "scale": getattr(args, "scale", None),
+        "fit_to_gripper": getattr(args, "fit", None),
+        "physics.material": getattr(args, "material", None),
+        "sampler.num_samples": getattr(args, "samples", None),
+        "sampler.num_orientations": getattr(args, "orientations", None),
+        "sampler.grasp_mode": getattr(args, "grasp_mode", None),
+        "seed": getattr(args, "seed", None),
+        "workers": getattr(args, "workers", None),
+        "mode": getattr(args, "mode", None),
+        "backend": getattr(args, "backend", None),
+        "max_candidates": getattr(args, "max_candidates", None),
+        "trial.gravity": getattr(args, "gravity", None),
+        "out": str(args.out) if getattr(args, "out", None) else None,
+    }
+    return load_config(getattr(args, "config", None), over)
+
+
+def cmd_prepare(args: argparse.Namespace) -> int:
+    from pbss_engine.gripper import load_gripper
+    from pbss_engine.pipeline import prepare_object
+    from pbss_engine.scene import prepare_scene
+
+    cfg = _run_config(args)
+    gripper = load_gripper(cfg.gripper)
+    t0 = time.perf_counter()
+    obj = prepare_object(cfg, gripper)
+    scene = prepare_scene(obj, gripper, physics=cfg.physics, decomposition=cfg.decomposition, cache_dir=args.cache)
+    seconds = time.perf_counter() - t0
+    info = {
+        "object": obj.path,
+        "scale": obj.scale,
+        "scale_reason": obj.scale_reason,
+        "watertight": obj.watertight,
+        "gripper": gripper.name,
+        "hulls": scene.hulls,
+        "mass_kg": scene.mass_kg,
+        "scene_xml": scene.xml_path,
+        "cached": scene.cached,
+        "decomposition_seconds": scene.decomposition_seconds,
+        "seconds": seconds,
+    }
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(f"object   {obj.path} (scale {obj.scale:.6g}: {obj.scale_reason})")
+        print(f"gripper  {gripper.name}")
+        print(f"hulls    {scene.hulls}   mass {scene.mass_kg * 1000:.1f} g   watertight {obj.watertight}")
+        print(f"scene    {scene.xml_path}  ({'from cache' if scene.cached else 'built'})")
+        print(f"time     {seconds:.2f} s")
+    return 0
+
+
+def cmd_sample(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    import numpy as np
+
+    from pbss_engine.gripper import load_gripper
+    from pbss_engine.pipeline import prepare_object
+    from pbss_engine.sampling import sample_candidates, save_candidates
+
+    cfg = _run_config(args)
+    gripper = load_gripper(cfg.gripper)
+    obj = prepare_object(cfg, gripper)
+    t0 = time.perf_counter()
+    sampler = replace(cfg.sampler, seed=cfg.seed)
+    cands = sample_candidates(obj.mesh, gripper.geometry, sampler, rng=np.random.default_rng(cfg.seed))
+    seconds = time.perf_counter() - t0
+    save_candidates(args.out, cands, object_path=obj.path, gripper_name=gripper.name, scale=obj.scale)
+    n_out = sum(c.mode == "outer" for c in cands)
+    print(f"{len(cands)} candidates ({n_out} outer, {len(cands) - n_out} inner) in {seconds:.2f} s -> {args.out}")
+    return 0
+
+
+class _ProgressBar:
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.last = 0.0
+        self.tty = sys.stderr.isatty()
+
+    def __call__(self, done: int, total: int, counts: dict[str, int], elapsed: float) -> None:
+        now = time.perf_counter()
+        if not self.enabled or (now - self.last < (0.25 if self.tty else 5.0) and done < total):
+            return
+        self.last = now
+        frac = done / total if total else 1.0
+        bar = "#" * int(frac * 30)
+        rate = done / elapsed if elapsed > 0 else 0.0
+        text = (
+            f"[{bar:30s}] {done}/{total} trials {rate:6.1f}/s  good {counts['good']} bad {counts['bad']} "
+            f"fall {counts['fall']} discovered {counts['discovered']}"
+        )
+        print(("\r" if self.tty else "") + text, end="" if self.tty else "\n", file=sys.stderr, flush=True)
+        if self.tty and done >= total:
+            print(file=sys.stderr)
+
+
+def cmd_run(args: argparse.Namespace, plugins: list[ModuleType]) -> int:
+    from pbss_engine.pipeline import run_pipeline
+
+    cfg = _run_config(args)
+    if cfg.mode == "interactive":
+        for plugin in plugins:
+            if hasattr(plugin, "run_interactive"):
+                return int(plugin.run_interactive(args, cfg))
+        raise PbssError("interactive mode needs the inspector: pip install -e '.[viz]'")
+    observers = [o for p in plugins if hasattr(p, "make_observer") for o in [p.make_observer(args, cfg)] if o is not None]
+    observer = _Fanout(observers) if observers else None
+    summary = run_pipeline(cfg, out=args.out, cache_dir=args.cache, observer=observer,
+                           progress=_ProgressBar(not args.quiet), force=args.force)
+    c = summary.counts
+    t = summary.timings
+    print(
+        f"{summary.candidates} candidates, {summary.trials} trials: good {c['good']}, discovered {c['discovered']}, "
+        f"bad {c['bad']}, fall {c['fall']}"
+    )
+    print(
+        f"time: sampling {t['sampling']:.2f} s, scene {t['scene']:.2f} s, simulation {t['simulation']:.2f} s, "
+        f"export {t['export']:.2f} s; {t['per_valid_grasp']:.4f} s per valid grasp"
+    )
+    print(f"{summary.grasps} grasps -> {summary.out / 'grasps.xml'}")
+    return 0
+
+
+class _Fanout:
+    def __init__(self, observers: list[Any]) -> None:
+        self.observers = observers
+
+    def on_start(self, *a: Any) -> None:
+        for o in self.observers:
+            o.on_start(*a)
+
+    def on_trial(self, *a: Any) -> None:
+        for o in self.observers:
+            o.on_trial(*a)
+
+    def on_end(self, *a: Any) -> None:
+        for o in self.observers:
+            o.on_end(*a)
+
+
+def metric_from_args(args: argparse.Namespace, base: Any) -> Any:
+    from dataclasses import replace
+
+    from pbss_engine.config import from_dict, to_jsonable
+    from pbss_engine.metric import MetricConfig
+
+    d = to_jsonable(base)
+    for key, attr in (("pos_th", "pos_th"), ("rot_th", "rot_th"), ("threshold", "threshold"),
+                      ("discovered_threshold", "discovered_threshold")):
+        v = getattr(args, attr, None)
+        if v is not None:
+            d[key] = v
+    if getattr(args, "w_t", None) is not None:
+        d["w_t"], d["w_r"] = args.w_t, 1.0 - args.w_t
+    if d["discovered_threshold"] < d["threshold"]:
+        d["discovered_threshold"] = d["threshold"]
+    m = from_dict(MetricConfig, d, "metric")
+    return replace(m)
+
+
+def cmd_rescore(args: argparse.Namespace) -> int:
+    from pbss_engine.pipeline import count_outcomes, load_run, rescore_run
+
+    run = load_run(args.run_dir)
+    metric = metric_from_args(args, run.config.metric)
+    results, changes, seconds = rescore_run(args.run_dir, metric)
+    counts = count_outcomes(results)
+    if args.json:
+        print(json.dumps({"counts": counts, "changes": changes, "seconds": seconds, "trials": len(run.trajectories)}))
+        return 0
+    print(f"re-scored {len(results)} candidates ({len(run.trajectories)} trials) in {seconds * 1000:.1f} ms")
+    print("counts: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    print("changes: " + (", ".join(f"{k} {v}" for k, v in sorted(changes.items())) or "none"))
+    print(f"-> {Path(args.run_dir) / 'rescored'}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from pbss_engine.config import load_config
+    from pbss_engine.demo import demo_object
+    from pbss_engine.pipeline import run_pipeline
+
+    path = demo_object(args.out)
+    cfg = load_config(None, {"object": str(path), "gripper": args.gripper, "max_candidates": 400})
+    summary = run_pipeline(cfg, out=args.out / "run", cache_dir=args.cache, progress=_ProgressBar(True), force=True)
+    c = summary.counts
+    print(f"demo object {path}: {summary.trials} trials, good {c['good']}, discovered {c['discovered']}, "
+          f"bad {c['bad']}, fall {c['fall']} in {summary.timings['total']:.1f} s")
+    print(f"results in {summary.out}: grasps.xml, grasps.npz, results.json, trajectories.npz, run.json")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    plugins = _plugins()
+    parser = build_parser(plugins)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="pbss: %(message)s")
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        if args.command == "grippers":
+            return cmd_grippers(args)
+        if args.command == "prepare":
+            return cmd_prepare(args)
+        if args.command == "sample":
+            return cmd_sample(args)
+        if args.command == "run":
+            return cmd_run(args, plugins)
+        if args.command == "rescore":
+            return cmd_rescore(args)
+        if args.command == "demo":
+            return cmd_demo(args)
+        handler = getattr(args, "handler", None)
+        if handler is not None:
+            return int(handler(args))
+        parser.error(f"unknown command {args.command}")
+    except PbssError as e:
+        print(f"pbss: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\npbss: interrupted; finished batches are kept: run the same command again to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    sys.exit(main())

@@ -1,0 +1,166 @@
+"""The run configuration: a typed dataclass tree, loaded from and saved to JSON.
+
+Every parameter of a run lives here, with its default; CLI flags override a ``--config`` file and
+the config in force is saved with the run. Unknown keys and bad values are errors naming them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+
+from pbss_engine.errors import ConfigError
+from pbss_engine.mesh import DecompositionConfig
+from pbss_engine.metric import MetricConfig
+from pbss_engine.sampling import SamplerConfig
+from pbss_engine.scene import PhysicsConfig
+from pbss_engine.trial import GRAVITY_SETS, TrialConfig
+
+RunMode = Literal["hst", "hmt", "interactive"]
+Backend = Literal["threads", "processes"]
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    object: str = ""
+    gripper: str = "franka_hand"
+    scale: float | None = None
+    fit_to_gripper: bool = False  # EGAD-style: largest extent to the opening, smallest ≤ 0.8×
+    mode: RunMode = "hmt"
+    backend: Backend = "threads"
+    workers: int = 0  # 0 = every core
+    seed: int = 0
+    out: str = ""
+    max_candidates: int = 0  # 0 = all; otherwise a seeded random subset of this size
+    sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
+    trial: TrialConfig = field(default_factory=TrialConfig)
+    metric: MetricConfig = field(default_factory=MetricConfig)
+
+    def __post_init__(self) -> None:
+        if self.workers < 0:
+            raise ConfigError(f"workers must be ≥ 0 (0 = every core), got {self.workers}")
+        if self.max_candidates < 0:
+            raise ConfigError(f"max_candidates must be ≥ 0 (0 = all), got {self.max_candidates}")
+
+    def to_json(self) -> dict[str, Any]:
+        return to_jsonable(self)  # type: ignore[no-any-return]
+
+
+def to_jsonable(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple | list):
+        return [to_jsonable(x) for x in obj]
+    return obj
+
+
+def _convert(value: Any, tp: Any, where: str) -> Any:
+    origin = get_origin(tp)
+    if tp is Any:
+        return value
+    if origin in (Union, types.UnionType):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _convert(value, a, where)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(errors[0] if errors else f"{where}: bad value {value!r}")
+    if origin is Literal:
+        choices = get_args(tp)
+        if value not in choices:
+            raise ConfigError(f"{where} must be one of {', '.join(map(str, choices))}, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where} must be an object with keys, got {value!r}")
+        return from_dict(tp, value, where)  # type: ignore[arg-type]
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where} must be a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where} must have {len(args)} elements, got {len(value)}")
+        return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        return value
+    return value
+
+
+def from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any:
+    """Build dataclass ``cls`` from a JSON dict; unknown keys and bad values raise ConfigError."""
+    hints = get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        path = f"{where}.{key}" if where else key
+        if key not in names:
+            raise ConfigError(f"unknown config key '{path}': valid keys here are {', '.join(names)}")
+        if cls is TrialConfig and key == "gravity" and isinstance(value, str):
+            if value not in GRAVITY_SETS:
+                raise ConfigError(f"{path} must be a list of directions or one of {', '.join(GRAVITY_SETS)}, got '{value}'")
+            kwargs[key] = GRAVITY_SETS[value]
+            continue
+        kwargs[key] = _convert(value, hints[key], path)
+    try:
+        return cls(**kwargs)
+    except ConfigError as e:
+        raise ConfigError(f"{where + ': ' if where else ''}{e}") from None
+    except TypeError as e:
+        raise ConfigError(f"{where or 'config'}: {e}") from None
+
+
+def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None) -> RunConfig:
+    """Config file (JSON) if given, then dotted-key overrides (``{"sampler.num_samples": 100}``)."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"config file '{p}' does not exist")
+        try:
+            data = json.loads(p.read_text())
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"config file '{p}' is not valid JSON: {e.msg} at line {e.lineno}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"config file '{p}' must hold a JSON object")
+    for dotted, value in (overrides or {}).items():
+        if value is None:
+            continue
+        node = data
+        *parents, leaf = dotted.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return typing.cast(RunConfig, from_dict(RunConfig, data))
+
+
+def save_config(cfg: RunConfig) -> str:
+    return json.dumps(cfg.to_json(), indent=2)

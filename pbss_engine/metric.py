@@ -1,0 +1,113 @@
+"""The paper's movement metric (Eq. 1–5) and outcomes: a pure function of a trajectory.
+
+With poses p_i, q_i recorded every ``record_every`` steps from the release:
+
+    tm = mean_i ‖p_i − p_{i−1}‖                St = max(0, 1 − tm / pos_th)
+    rm = mean_i (1 − (q_i · q_{i−1})²)          Sr = max(0, 1 − rm / rot_th)
+    S  = Wt·St + Wr·Sr,  Wt + Wr = 1
+
+Outcomes: ``fall`` (the trial stopped early: score 0), ``good`` (S ≥ threshold), ``discovered``
+(not good, but the second half of the recording scores ≥ ``discovered_threshold``: the object
+settled into a new grasp, its final pose), else ``bad``.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from pbss_engine.errors import ConfigError
+
+
+class Outcome(enum.Enum):
+    FALL = "fall"
+    BAD = "bad"
+    GOOD = "good"
+    DISCOVERED = "discovered"
+
+    @property
+    def kept(self) -> bool:
+        """Whether the grasp goes into the dataset."""
+        return self in (Outcome.GOOD, Outcome.DISCOVERED)
+
+
+# worst first: the order in which a candidate's gravity directions are summarised
+OUTCOME_RANK = {Outcome.FALL: 0, Outcome.BAD: 1, Outcome.DISCOVERED: 2, Outcome.GOOD: 3}
+
+
+@dataclass(frozen=True)
+class MetricConfig:
+    """Thresholds and weights. Defaults were chosen by measurement (README, "Thresholds")."""
+
+    pos_th: float = 0.001  # m: mean movement per record interval that scores St = 0
+    rot_th: float = 0.0005  # mean 1 − (q·q')² per interval that scores Sr = 0
+    w_t: float = 0.5
+    w_r: float = 0.5
+    threshold: float = 0.8
+    discovered_threshold: float = 0.9
+
+    def __post_init__(self) -> None:
+        if not self.pos_th > 0:
+            raise ConfigError(f"metric.pos_th must be positive, got {self.pos_th}")
+        if not self.rot_th > 0:
+            raise ConfigError(f"metric.rot_th must be positive, got {self.rot_th}")
+        if self.w_t < 0 or self.w_r < 0 or abs(self.w_t + self.w_r - 1.0) > 1e-9:
+            raise ConfigError(f"metric.w_t + metric.w_r must be 1 (both ≥ 0), got {self.w_t} + {self.w_r}")
+        if not 0.0 <= self.threshold <= 1.0:
+            raise ConfigError(f"metric.threshold must lie in [0, 1], got {self.threshold}")
+        if not self.threshold <= self.discovered_threshold <= 1.0:
+            raise ConfigError(
+                f"metric.discovered_threshold must lie in [threshold, 1] = [{self.threshold}, 1], "
+                f"got {self.discovered_threshold}"
+            )
+
+
+@dataclass(frozen=True)
+class Score:
+    score: float
+    st: float
+    sr: float
+    tm: float  # m
+    rm: float
+    second_half: float
+    outcome: Outcome
+
+
+def movement(poses: np.ndarray) -> tuple[float, float]:
+    """(tm, rm) of (n, 7) poses; zero movement for fewer than two poses."""
+    if len(poses) < 2:
+        return 0.0, 0.0
+    dp = np.linalg.norm(np.diff(poses[:, :3], axis=0), axis=1)
+    q = poses[:, 3:7]
+    dots = np.sum(q[1:] * q[:-1], axis=1)
+    return float(dp.mean()), float(np.mean(1.0 - dots**2))
+
+
+def combine(tm: float, rm: float, cfg: MetricConfig) -> tuple[float, float, float]:
+    st = max(0.0, 1.0 - tm / cfg.pos_th)
+    sr = max(0.0, 1.0 - rm / cfg.rot_th)
+    return cfg.w_t * st + cfg.w_r * sr, st, sr
+
+
+def score_poses(poses: np.ndarray, fell: bool, cfg: MetricConfig) -> Score:
+    """Score one trial's recorded poses (n, 7) under the thresholds in ``cfg``."""
+    tm, rm = movement(poses)
+    if fell:
+        return Score(0.0, 0.0, 0.0, tm, rm, 0.0, Outcome.FALL)
+    s, st, sr = combine(tm, rm, cfg)
+    half = poses[(len(poses) - 1) // 2 :]
+    s2 = combine(*movement(half), cfg)[0] if len(half) >= 2 else 0.0
+    if s >= cfg.threshold:
+        outcome = Outcome.GOOD
+    elif s2 >= cfg.discovered_threshold:
+        outcome = Outcome.DISCOVERED
+    else:
+        outcome = Outcome.BAD
+    return Score(s, st, sr, tm, rm, s2, outcome)
+
+
+def worst(scores: list[Score]) -> int:
+    """Index of the worst of a candidate's per-gravity scores (outcome rank, then score)."""
+    return min(range(len(scores)), key=lambda i: (OUTCOME_RANK[scores[i].outcome], scores[i].score))

@@ -1,0 +1,453 @@
+"""``pbss run``: mesh → candidates → scene → trials → scores → dataset, with timings and resume.
+
+A run folder holds ``run.json`` (config in force, versions, timings, counts), ``candidates.json``,
+``trajectories.npz`` (every trial), ``results.json`` (every candidate's scores and outcome),
+``grasps.xml`` and ``grasps.npz``. While a run is going, finished batches are kept under
+``parts/``; a run interrupted and started again with the same config and ``--out`` resumes
+from them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from pbss_engine import __version__
+from pbss_engine.config import RunConfig, save_config
+from pbss_engine.errors import InputError
+from pbss_engine.export import Grasp, GraspSet, write_grasps_npz, write_grasps_xml
+from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.mesh import ObjectMesh, atomic_write_bytes, load_mesh
+from pbss_engine.metric import MetricConfig, Outcome, Score, score_poses, worst
+from pbss_engine.sampling import Candidate, load_candidates, sample_candidates, save_candidates
+from pbss_engine.scene import Scene, load_scene, prepare_scene
+from pbss_engine.store import load_trajectories, save_trajectories
+from pbss_engine.trial import TrialConfig, TrialRunner, Trajectory
+from pbss_engine.transforms import Pose
+
+BLOCK = 256  # candidates per resumable part
+
+
+class RunObserver(Protocol):
+    """What a logger sees of a run. The engine does no logging work without one."""
+
+    def on_start(self, scene: Scene, candidates: Sequence[Candidate], cfg: RunConfig) -> None: ...
+
+    def on_trial(self, candidate: Candidate, trajectories: Sequence[Trajectory], result: CandidateResult) -> None: ...
+
+    def on_end(self, summary: RunSummary) -> None: ...
+
+
+Progress = Callable[[int, int, dict[str, int], float], None]
+
+
+@dataclass(frozen=True)
+class CandidateResult:
+    """A candidate's scores per gravity direction and its summary (the worst direction)."""
+
+    candidate_id: str
+    mode: str
+    width: float
+    object_in_gripper: Pose
+    scores: tuple[Score, ...]
+    worst: int
+    final_pose: Pose  # the worst direction's last recorded pose (the new grasp when discovered)
+
+    @property
+    def outcome(self) -> Outcome:
+        return self.scores[self.worst].outcome
+
+    @property
+    def score(self) -> float:
+        return self.scores[self.worst].score
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "id": self.candidate_id,
+            "mode": self.mode,
+            "width": self.width,
+            "object_in_gripper": self.object_in_gripper.to_json(),
+            "outcome": self.outcome.value,
+            "score": self.score,
+            "worst_gravity": self.worst,
+            "final_pose": self.final_pose.to_json(),
+            "per_gravity": [
+                {
+                    "gravity_id": i,
+                    "score": s.score,
+                    "st": s.st,
+                    "sr": s.sr,
+                    "tm": s.tm,
+                    "rm": s.rm,
+                    "second_half": s.second_half,
+                    "outcome": s.outcome.value,
+                }
+                for i, s in enumerate(self.scores)
+            ],
+        }
+
+
+def score_candidates(
+    candidates: Sequence[Candidate], trajectories: Sequence[Trajectory], metric: MetricConfig
+) -> list[CandidateResult]:
+    """Pure: re-label every candidate from its saved trajectories under ``metric``."""
+    by_id: dict[str, list[Trajectory]] = {}
+    for t in trajectories:
+        by_id.setdefault(t.candidate_id, []).append(t)
+    out = []
+    for c in candidates:
+        trajs = sorted(by_id.get(c.id, []), key=lambda t: t.gravity_id)
+        if not trajs:
+            continue
+        scores = tuple(score_poses(t.poses, t.fell, metric) for t in trajs)
+        w = worst(list(scores))
+        out.append(
+            CandidateResult(
+                candidate_id=c.id,
+                mode=c.mode,
+                width=c.width,
+                object_in_gripper=c.object_in_gripper,
+                scores=scores,
+                worst=w,
+                final_pose=Pose.from_array7(trajs[w].poses[-1]),
+            )
+        )
+    return out
+
+
+def count_outcomes(results: Sequence[CandidateResult]) -> dict[str, int]:
+    counts = {o.value: 0 for o in Outcome}
+    for r in results:
+        counts[r.outcome.value] += 1
+    return counts
+
+
+def grasp_set(results: Sequence[CandidateResult], *, obj: str, scale: float, gripper: str) -> GraspSet:
+    grasps = []
+    for r in results:
+        if r.outcome is Outcome.GOOD:
+            grasps.append(Grasp(r.candidate_id, "good", r.mode, r.score, r.width, r.object_in_gripper))
+        elif r.outcome is Outcome.DISCOVERED:
+            s = r.scores[r.worst].second_half
+            grasps.append(Grasp(r.candidate_id + "d", "discovered", r.mode, s, r.width, r.final_pose))
+    return GraspSet(object=obj, scale=scale, gripper=gripper, generator=f"pbss {__version__}", grasps=grasps)
+
+
+@dataclass
+class RunSummary:
+    out: Path
+    counts: dict[str, int]
+    timings: dict[str, float]
+    trials: int
+    candidates: int
+    grasps: int
+    resumed_candidates: int = 0
+    scene: dict[str, Any] = field(default_factory=dict)
+
+
+def config_digest(cfg: RunConfig) -> str:
+    d = cfg.to_json()
+    for k in ("out", "workers", "mode", "backend"):  # do not change results
+        d.pop(k, None)
+    d.pop("metric", None)  # scoring is re-done from trajectories
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def default_out(cfg: RunConfig) -> Path:
+    stem = Path(cfg.object).stem or "object"
+    return Path("recordings") / f"{stem}-{Path(cfg.gripper).stem.replace(':', '_')}"
+
+
+def versions() -> dict[str, str]:
+    import coacd  # noqa: F401
+    import mujoco
+    import trimesh
+
+    from importlib.metadata import PackageNotFoundError, version
+
+    def v(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "unknown"
+
+    return {
+        "pbss": __version__,
+        "mujoco": mujoco.__version__,
+        "coacd": v("coacd"),
+        "trimesh": trimesh.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def _workers(cfg: RunConfig) -> int:
+    if cfg.mode == "hst":
+        return 1
+    return cfg.workers or (os.cpu_count() or 1)
+
+
+# -- process backend: each worker rebuilds the runner from the cached scene XML -----------------
+
+_WORKER: TrialRunner | None = None
+
+
+def _init_worker(xml_path: str, trial: TrialConfig) -> None:
+    global _WORKER  # noqa: PLW0603 - one runner per worker process
+    _WORKER = TrialRunner(load_scene(xml_path), trial, nthread=1)
+
+
+def _run_in_worker(cands: list[Candidate]) -> list[Trajectory]:
+    assert _WORKER is not None
+    return _WORKER.run(cands)
+
+
+def simulate(
+    scene: Scene,
+    candidates: Sequence[Candidate],
+    trial: TrialConfig,
+    *,
+    workers: int,
+    backend: str = "threads",
+    on_batch: Callable[[list[Trajectory]], None] | None = None,
+) -> list[Trajectory]:
+    """Every trial of ``candidates``; ``threads`` runs mujoco.rollout's native threads."""
+    out: list[Trajectory] = []
+    step = max(1, trial.batch_size // max(1, len(trial.gravity)))
+    chunks = [list(candidates[i : i + step]) for i in range(0, len(candidates), step)]
+    if backend == "processes" and workers > 1:
+        with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(scene.xml_path, trial)) as ex:
+            for trajs in ex.map(_run_in_worker, chunks):
+                out.extend(trajs)
+                if on_batch:
+                    on_batch(trajs)
+        return out
+    runner = TrialRunner(scene, trial, nthread=workers)
+    for chunk in chunks:
+        trajs = runner.run(chunk)
+        out.extend(trajs)
+        if on_batch:
+            on_batch(trajs)
+    return out
+
+
+def prepare_object(cfg: RunConfig, gripper: Gripper) -> ObjectMesh:
+    if not cfg.object:
+        raise InputError("no object given: pass an OBJ or STL path (or set 'object' in --config)")
+    return load_mesh(cfg.object, scale=cfg.scale, fit_opening=gripper.geometry.max_opening if cfg.fit_to_gripper else None)
+
+
+def _check_out(out: Path, digest: str, force: bool) -> list[Path]:
+    """Existing resumable parts of this config; refuses to mix runs."""
+    if force and out.exists():
+        shutil.rmtree(out)
+    progress = out / "parts" / "progress.json"
+    if progress.exists():
+        prev = json.loads(progress.read_text())
+        if prev.get("config_digest") != digest:
+            raise InputError(
+                f"'{out}' holds an unfinished run with another config: pass --force to discard it or choose another --out"
+            )
+        return sorted((out / "parts").glob("part_*.npz"))
+    if (out / "run.json").exists():
+        raise InputError(f"'{out}' already holds a finished run: pass --force to overwrite it or choose another --out")
+    return []
+
+
+def run_pipeline(
+    cfg: RunConfig,
+    *,
+    out: Path | None = None,
+    cache_dir: Path | None = None,
+    observer: RunObserver | None = None,
+    progress: Progress | None = None,
+    force: bool = False,
+) -> RunSummary:
+    """The whole job. Returns counts and timings; everything else is in the run folder."""
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    out = Path(out or cfg.out or default_out(cfg))
+    digest = config_digest(cfg)
+    parts = _check_out(out, digest, force)
+
+    gripper = load_gripper(cfg.gripper)
+    obj = prepare_object(cfg, gripper)
+
+    t0 = time.perf_counter()
+    sampler = replace(cfg.sampler, seed=cfg.seed)
+    candidates = sample_candidates(obj.mesh, gripper.geometry, sampler, rng=np.random.default_rng(cfg.seed))
+    if cfg.max_candidates and len(candidates) > cfg.max_candidates:
+        pick = np.sort(np.random.default_rng(cfg.seed + 1).choice(len(candidates), cfg.max_candidates, replace=False))
+        candidates = [candidates[i] for i in pick]
+    timings["sampling"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    scene = prepare_scene(obj, gripper, physics=cfg.physics, decomposition=cfg.decomposition, cache_dir=cache_dir)
+    timings["scene"] = time.perf_counter() - t0
+    timings["decomposition"] = 0.0 if scene.decomposition_cached else scene.decomposition_seconds
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "parts").mkdir(exist_ok=True)
+    atomic_write_bytes(out / "parts" / "progress.json", json.dumps({"config_digest": digest}).encode())
+    save_candidates(out / "candidates.json", candidates, object_path=obj.path, gripper_name=gripper.name, scale=obj.scale)
+    if observer is not None:
+        observer.on_start(scene, candidates, cfg)
+
+    trajectories: list[Trajectory] = []
+    for p in parts:
+        trajectories.extend(load_trajectories(p))
+    done_ids = {t.candidate_id for t in trajectories}
+    resumed = len(done_ids)
+    todo = [c for c in candidates if c.id not in done_ids]
+    by_id = {c.id: c for c in candidates}
+    ngrav = len(cfg.trial.gravity)
+    total = len(candidates) * ngrav
+    counts = count_outcomes(score_candidates(candidates, trajectories, cfg.metric))
+    t_sim = time.perf_counter()
+
+    pending: list[Trajectory] = []
+
+    def flush() -> None:
+        if pending:
+            save_trajectories(out / "parts" / f"part_{len(list((out / 'parts').glob('part_*.npz'))):05d}.npz", pending)
+            pending.clear()
+
+    def on_batch(trajs: list[Trajectory]) -> None:
+        trajectories.extend(trajs)
+        pending.extend(trajs)
+        ids = list(dict.fromkeys(t.candidate_id for t in trajs))
+        results = score_candidates([by_id[i] for i in ids], trajs, cfg.metric)
+        for r in results:
+            counts[r.outcome.value] += 1
+            if observer is not None:
+                observer.on_trial(by_id[r.candidate_id], [t for t in trajs if t.candidate_id == r.candidate_id], r)
+        if len(pending) >= BLOCK * ngrav:
+            flush()
+        if progress is not None:
+            progress(len(trajectories), total, dict(counts), time.perf_counter() - t_sim)
+
+    workers = _workers(cfg)
+    simulate(scene, todo, cfg.trial, workers=workers, backend=cfg.backend, on_batch=on_batch)
+    flush()
+    timings["simulation"] = time.perf_counter() - t_sim
+
+    t0 = time.perf_counter()
+    results = score_candidates(candidates, trajectories, cfg.metric)
+    timings["scoring"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    order = {c.id: i for i, c in enumerate(candidates)}
+    trajectories.sort(key=lambda t: (order[t.candidate_id], t.gravity_id))
+    save_trajectories(out / "trajectories.npz", trajectories)
+    gs = grasp_set(results, obj=obj.path, scale=obj.scale, gripper=gripper.name)
+    write_grasps_xml(out / "grasps.xml", gs)
+    write_grasps_npz(out / "grasps.npz", gs)
+    write_results(out / "results.json", results, cfg.metric)
+    timings["export"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_start
+    counts = count_outcomes(results)
+    valid = counts["good"] + counts["discovered"]
+    # the paper's Table 1: from sampling start to the end of validation, per grasp above threshold
+    pipeline_time = timings["sampling"] + timings["scene"] - timings["decomposition"] + timings["simulation"]
+    timings["per_valid_grasp"] = pipeline_time / valid if valid else float("nan")
+    scene_info = {
+        "xml": scene.xml_path,
+        "hulls": scene.hulls,
+        "mass_kg": scene.mass_kg,
+        "cached": scene.cached,
+        "decomposition_seconds": scene.decomposition_seconds,
+    }
+    run_json = {
+        "generator": f"pbss {__version__}",
+        "config": cfg.to_json(),
+        "config_digest": digest,
+        "versions": versions(),
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "workers": workers},
+        "object": {"path": obj.path, "scale": obj.scale, "scale_reason": obj.scale_reason, "digest": obj.digest,
+                   "watertight": obj.watertight, "extents_m": [float(x) for x in obj.extents]},
+        "gripper": {"name": gripper.name, "source": gripper.source, "digest": gripper.digest},
+        "scene": scene_info,
+        "counts": counts,
+        "candidates": len(candidates),
+        "candidates_by_mode": {m: sum(c.mode == m for c in candidates) for m in ("outer", "inner")},
+        "trials": len(trajectories),
+        "grasps": len(gs.grasps),
+        "resumed_candidates": resumed,
+        "timings_s": timings,
+    }
+    atomic_write_bytes(out / "run.json", json.dumps(run_json, indent=2).encode())
+    atomic_write_bytes(out / "config.json", save_config(cfg).encode())
+    shutil.rmtree(out / "parts", ignore_errors=True)
+    summary = RunSummary(out, counts, timings, len(trajectories), len(candidates), len(gs.grasps), resumed, scene_info)
+    if observer is not None:
+        observer.on_end(summary)
+    return summary
+
+
+def write_results(path: Path, results: Sequence[CandidateResult], metric: MetricConfig) -> None:
+    from pbss_engine.config import to_jsonable
+
+    data = {"metric": to_jsonable(metric), "counts": count_outcomes(results), "candidates": [r.to_json() for r in results]}
+    atomic_write_bytes(Path(path), json.dumps(data, indent=1).encode())
+
+
+@dataclass(frozen=True)
+class LoadedRun:
+    folder: Path
+    run: dict[str, Any]
+    candidates: list[Candidate]
+    trajectories: list[Trajectory]
+
+    @property
+    def config(self) -> RunConfig:
+        from pbss_engine.config import from_dict
+
+        return from_dict(RunConfig, self.run["config"])  # type: ignore[no-any-return]
+
+
+def load_run(folder: Path, *, with_qpos: bool = False) -> LoadedRun:
+    f = Path(folder)
+    if not (f / "run.json").is_file():
+        raise InputError(f"'{f}' is not a finished PBSS run (no run.json): give the --out folder of `pbss run`")
+    run = json.loads((f / "run.json").read_text())
+    cands = list(load_candidates(f / "candidates.json").candidates)
+    trajs = load_trajectories(f / "trajectories.npz", with_qpos=with_qpos)
+    return LoadedRun(f, run, cands, trajs)
+
+
+def rescore_run(folder: Path, metric: MetricConfig, *, write: bool = True) -> tuple[list[CandidateResult], dict[str, int], float]:
+    """Re-label a saved run under new thresholds, without simulating.
+
+    Returns the new results, the number of candidates per (old → new) change, and seconds taken.
+    With ``write``, saves ``rescored/results.json`` and ``rescored/grasps.xml``.
+    """
+    run = load_run(folder)
+    old = json.loads((Path(folder) / "results.json").read_text())
+    old_out = {c["id"]: c["outcome"] for c in old["candidates"]}
+    t0 = time.perf_counter()
+    results = score_candidates(run.candidates, run.trajectories, metric)
+    seconds = time.perf_counter() - t0
+    changes: dict[str, int] = {}
+    for r in results:
+        a, b = old_out.get(r.candidate_id, "?"), r.outcome.value
+        if a != b:
+            changes[f"{a}->{b}"] = changes.get(f"{a}->{b}", 0) + 1
+    if write:
+        d = Path(folder) / "rescored"
+        d.mkdir(exist_ok=True)
+        write_results(d / "results.json", results, metric)
+        obj = run.run["object"]
+        gs = grasp_set(results, obj=obj["path"], scale=obj["scale"], gripper=run.run["gripper"]["name"])
+        write_grasps_xml(d / "grasps.xml", gs)
+    return results, changes, seconds

@@ -1,0 +1,76 @@
+"""Saved trajectories: one compressed ``.npz`` of ragged arrays, written atomically."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from pbss_engine.errors import InputError
+from pbss_engine.mesh import atomic_write_bytes
+from pbss_engine.trial import Trajectory
+
+FORMAT_VERSION = 1
+
+
+def _ragged(parts: Sequence[np.ndarray], width: int, dtype: type) -> tuple[np.ndarray, np.ndarray]:
+    offsets = np.zeros(len(parts) + 1, np.int64)
+    offsets[1:] = np.cumsum([len(p) for p in parts])
+    flat = np.concatenate(parts).astype(dtype) if parts else np.zeros((0, width), dtype)
+    return flat.reshape(-1, width) if width else flat, offsets
+
+
+def save_trajectories(path: Path, trajs: Sequence[Trajectory]) -> None:
+    poses, rec = _ragged([t.poses for t in trajs], 7, np.float64)
+    nq = trajs[0].qpos.shape[1] if trajs else 0
+    qpos, qoff = _ragged([t.qpos for t in trajs], nq, np.float32)
+    arrays = {
+        "version": np.array(FORMAT_VERSION),
+        "candidate_id": np.array([t.candidate_id for t in trajs], dtype=str),
+        "gravity_id": np.array([t.gravity_id for t in trajs], np.int32),
+        "mode": np.array([t.mode for t in trajs], dtype=str),
+        "fell": np.array([t.fell for t in trajs], bool),
+        "steps": np.array([t.steps for t in trajs], np.int32),
+        "rec_offsets": rec,
+        "times": _ragged([t.times for t in trajs], 0, np.float64)[0],
+        "poses": poses,
+        "contacts": _ragged([t.contacts for t in trajs], 3, np.int16)[0],
+        "forces": _ragged([t.forces for t in trajs], 3, np.float32)[0],
+        "q_offsets": qoff,
+        "qpos": qpos,
+        "qpos_times": _ragged([t.qpos_times for t in trajs], 0, np.float64)[0],
+    }
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def load_trajectories(path: Path, *, with_qpos: bool = True) -> list[Trajectory]:
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"no trajectories at '{p}': is this a PBSS run folder?")
+    with np.load(p) as z:
+        a = {k: z[k] for k in z.files if with_qpos or k not in ("qpos", "qpos_times")}
+    rec, qoff = a["rec_offsets"], a["q_offsets"]
+    out = []
+    for i, cid in enumerate(a["candidate_id"]):
+        r0, r1 = rec[i], rec[i + 1]
+        q0, q1 = qoff[i], qoff[i + 1]
+        out.append(
+            Trajectory(
+                candidate_id=str(cid),
+                gravity_id=int(a["gravity_id"][i]),
+                mode=str(a["mode"][i]),
+                times=a["times"][r0:r1],
+                poses=a["poses"][r0:r1],
+                contacts=a["contacts"][r0:r1],
+                forces=a["forces"][r0:r1].astype(float),
+                qpos=a["qpos"][q0:q1] if with_qpos else np.zeros((0, 0), np.float32),
+                qpos_times=a["qpos_times"][q0:q1] if with_qpos else np.zeros(0),
+                fell=bool(a["fell"][i]),
+                steps=int(a["steps"][i]),
+            )
+        )
+    return out

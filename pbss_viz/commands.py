@@ -1,0 +1,1 @@
+"""The inspector's CLI plugin (commands: view, video, thresholds, interactive)."""
