@@ -56,7 +56,7 @@ _CHUNK_PAIRS = 1_500_000  # (sample, point) pairs per chunk: bounds memory, not 
 class SamplerConfig:
     """Options of the candidate sampler; GPD's defaults where GPD has the option. Lengths in metres."""
 
-    num_samples: int = 300  # sample points (local frames) drawn from the voxelised cloud
+    num_samples: int = 500  # sample points (local frames) drawn from the voxelised cloud
     num_orientations: int = 8  # hand rotations per sample (outer: −90°…+90° about the curvature axis)
     num_finger_placements: int = 10  # lateral hand positions tried per orientation
     nn_radius: float = 0.01  # neighbourhood of the local frame
@@ -67,7 +67,7 @@ class SamplerConfig:
     clearance: float = 0.001  # free space kept around fingers and palm
     grasp_mode: ModeRequest = "both"
     seed: int = 0
-    antipodal_deg: float = 5.0  # the pads' first contacts face them on average within this [deg]
+    antipodal_deg: float = 20.0  # the pads' first contacts face them on average within this [deg]
     contact_cone_deg: float = 30.0  # ... and most of them lie within this cone [deg]
     contact_tol: float = 0.001  # points this close to the extreme along Y are first contacts
     dedup_pos: float = 0.001  # poses closer than this [m] ...
@@ -335,9 +335,9 @@ def _group_points(
     grp = np.repeat(np.arange(len(group_sample)), cnt)
     first = np.repeat(starts[group_sample] - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
     row = first + np.arange(int(cnt.sum()))
-    r = group_rot.astype(np.float32)[grp]
-    v = base[row]
-    x, y, z = (np.einsum("mj,mj->m", r[:, i], v) for i in range(3))
+    r = group_rot.astype(np.float32)
+    a, b, e = base[row, 0], base[row, 1], base[row, 2]
+    x, y, z = (r[:, i, 0][grp] * a + r[:, i, 1][grp] * b + r[:, i, 2][grp] * e for i in range(3))
     ax = np.abs(x)
     f = ax <= geo.half_x
     z_palm = geo.palm_z - geo.depth_range[1] - 2.0 * _BIN
@@ -580,8 +580,8 @@ def search_candidates(
         off = (pts[sl] - centres[s0:s1][owner]).astype(np.float32)
         bs = basis[s0:s1].astype(np.float32)[owner]
         nl = nrm[sl].astype(np.float32)
-        base = np.stack([np.einsum("mj,mj->m", bs[:, i], off) for i in range(3)], axis=1)
-        nbase = np.stack([np.einsum("mj,mj->m", bs[:, i], nl) for i in range(3)], axis=1)
+        base = np.stack([(bs[:, i] * off).sum(axis=1) for i in range(3)], axis=1)
+        nbase = np.stack([(bs[:, i] * nl).sum(axis=1) for i in range(3)], axis=1)
         local_starts = starts[s0:s1] - starts[s0]
         for g in geos:
             rot = rots[g.mode]
