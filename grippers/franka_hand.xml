@@ -21,7 +21,7 @@
         <geom rgba="0.25 0.25 0.25 1"/>
       </default>
       <default class="finger">
-        <joint type="slide" range="0 0.04" armature="0.1" damping="500" solreflimit="0.004 1" solimplimit="0.99 0.999 0.001"/>
+        <joint type="slide" range="0 0.04" armature="0.5" damping="200" solreflimit="0.004 1" solimplimit="0.99 0.999 0.001"/>
       </default>
     </default>
   </default>
@@ -65,8 +65,10 @@
 
   <!--
     Tendon length L = per-finger opening [m]. Target = 0.045 - ctrl * 0.07 / 255 (beyond both
-    limits); force = kp (target - L), kp 7000 N/m; the damping sits in the joints (500 N s/m each,
-    integrated implicitly: actuator damping this stiff chatters once the force clamps), clamped to
+    limits); force = kp (target - L), kp 7000 N/m; the damping sits in the joints (200 N s/m each,
+    integrated implicitly: actuator damping this stiff chatters once the force clamps; the
+    joints' armature keeps damping * timestep / armature < 1, without which the pads chatter
+    against a held object), clamped to
     +-140 N on the tendon = 70 N pressed by each finger.
   -->
   <actuator>

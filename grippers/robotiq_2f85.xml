@@ -24,7 +24,7 @@
         <geom rgba="0.45 0.45 0.45 1"/>
       </default>
       <default class="finger">
-        <joint type="slide" range="0 0.0425" armature="0.1" damping="500" solreflimit="0.004 1" solimplimit="0.99 0.999 0.001"/>
+        <joint type="slide" range="0 0.0425" armature="0.5" damping="200" solreflimit="0.004 1" solimplimit="0.99 0.999 0.001"/>
       </default>
       <default class="pad_path">
         <joint type="slide" axis="0 0 1" range="-0.001 0.015" armature="0.01" damping="1"/>
@@ -87,7 +87,8 @@
 
   <!--
     Tendon length L = per-finger opening [m]. Target = 0.048 - ctrl * 0.0735 / 255 (beyond both
-    limits); kp 8000 N/m, no actuator damping (the joints carry 500 N s/m), clamped to +-200 N on the tendon = 100 N per finger.
+    limits); kp 8000 N/m, no actuator damping (the joints carry 200 N s/m
+    with armature 0.5: damping * timestep / armature < 1, else the pads chatter), clamped to +-200 N on the tendon = 100 N per finger.
   -->
   <actuator>
     <general name="finger_actuator" tendon="opening" ctrlrange="0 255" forcerange="-200 200"

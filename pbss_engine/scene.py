@@ -45,6 +45,9 @@ SCENE_VERSION = 1
 class PhysicsConfig:
     """Simulation and contact settings; every field is saved with each run.
 
+    The object's hulls carry contact priority 1, so its friction, solref, solimp and condim
+    decide every gripper–object contact: ``friction`` is the pad–object coefficient.
+
     Contact: elliptic cones with impratio 10 (pyramidal cones changed a third of outcomes) and
     stiff contacts (solref ≈ 2·timestep, solimp 0.99/0.999) so a full-force grip sinks < 0.5 mm
     into a light object instead of ~12 mm with MuJoCo's defaults.
@@ -185,7 +188,7 @@ def build_scene_spec(
             name=f"hull_{i:03d}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"hull_{i:03d}",
             friction=[mu, physics.torsional_friction, 0.0001], condim=physics.condim,
             solref=list(physics.solref), solimp=[*physics.solimp, 0.5, 2.0], group=3,
-            rgba=[0.3, 0.6, 0.9, 0.5], density=0.0,
+            rgba=[0.3, 0.6, 0.9, 0.5], density=0.0, priority=1,
         )
     if visual_file is not None:
         spec.add_mesh(name="object_visual", file=visual_file)
@@ -269,8 +272,11 @@ def prepare_scene(
     atomic_write_bytes(visual, trimesh.exchange.stl.export_stl(obj.mesh))
     spec = build_scene_spec(obj, dec.hulls, gripper, physics, visual_file=visual.name)
     spec.modelfiledir = str(folder)
-    model = spec.compile()
+    spec.compile()
     atomic_write_bytes(xml_path, spec.to_xml().encode())
+    # every run, first or cached, simulates the model read back from the MJCF: to_xml rounds
+    # numbers, and a first run must not differ from the runs that reuse the cache
+    model = mujoco.MjModel.from_xml_path(str(xml_path))
     meta = {
         "hulls": len(dec.hulls),
         "mass_kg": float(model.body_mass[model.body(OBJECT_BODY).id]),

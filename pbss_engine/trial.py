@@ -160,9 +160,9 @@ class TrialRunner:
         m = self.model
         idx = []
         for j in range(m.njnt):
-            if m.joint(j).name.startswith(GRIPPER_PREFIX) and m.jnt_type[j] in (
-                mujoco.mjtJoint.mjJNT_SLIDE,
-                mujoco.mjtJoint.mjJNT_HINGE,
+            if m.joint(j).name.startswith(GRIPPER_PREFIX) and int(m.jnt_type[j]) in (
+                int(mujoco.mjtJoint.mjJNT_SLIDE),
+                int(mujoco.mjtJoint.mjJNT_HINGE),
             ):
                 idx.append(int(m.jnt_qposadr[j]))
         return np.array(idx, int)

@@ -1,0 +1,130 @@
+"""End to end on small real runs: outputs, hst == hmt, re-scoring, resume, config errors."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from pbss_engine import pipeline
+from pbss_engine.config import load_config
+from pbss_engine.errors import ConfigError, InputError
+from pbss_engine.export import read_grasps_xml
+from pbss_engine.metric import MetricConfig
+from pbss_engine.store import load_trajectories
+
+
+@pytest.fixture(scope="module")
+def box_obj(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    p = tmp_path_factory.mktemp("obj") / "box.obj"
+    trimesh.creation.box((0.04, 0.03, 0.05)).export(p)
+    return p
+
+
+def small(obj: Path, **over: object) -> dict[str, object]:
+    d: dict[str, object] = {"object": str(obj), "gripper": "franka_hand", "max_candidates": 10,
+                            "sampler.num_samples": 40, "trial.batch_size": 4}
+    d.update(over)
+    return d
+
+
+@pytest.fixture(scope="module")
+def hst_run(box_obj: Path, cache_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "hst"
+    pipeline.run_pipeline(load_config(None, small(box_obj, mode="hst")), out=out, cache_dir=cache_dir)
+    return out
+
+
+def test_outputs(hst_run: Path) -> None:
+    run = json.loads((hst_run / "run.json").read_text())
+    assert run["counts"]["good"] > 0
+    assert set(run["timings_s"]) >= {"sampling", "scene", "simulation", "export", "per_valid_grasp"}
+    assert run["config"]["mode"] == "hst" and run["versions"]["mujoco"] == "4.0.1"
+    root = ET.parse(hst_run / "grasps.xml").getroot()
+    assert root.get("units") == "m" and root.get("gripper") == "franka_hand"
+    assert "g_ref" in (root.get("frame") or "") and root.get("generator", "").startswith("pbss")
+    gs = read_grasps_xml(hst_run / "grasps.xml")
+    assert len(gs.grasps) == run["grasps"] > 0
+    for g in gs.grasps:
+        assert g.kind in ("good", "discovered") and g.mode in ("outer", "inner")
+        np.testing.assert_allclose((g.object_in_gripper @ g.gripper_in_object).as_matrix(), np.eye(4), atol=1e-6)
+    z = np.load(hst_run / "grasps.npz")
+    assert z["gripper_in_object"].shape == (len(gs.grasps), 4, 4)
+    assert not (hst_run / "parts").exists()
+
+
+def test_hmt_equals_hst(hst_run: Path, box_obj: Path, cache_dir: Path, tmp_path: Path) -> None:
+    pipeline.run_pipeline(load_config(None, small(box_obj, mode="hmt", workers=2)), out=tmp_path / "hmt", cache_dir=cache_dir)
+    a = load_trajectories(hst_run / "trajectories.npz")
+    b = load_trajectories(tmp_path / "hmt" / "trajectories.npz")
+    assert [t.candidate_id for t in a] == [t.candidate_id for t in b]
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x.poses, y.poses)
+        assert x.fell == y.fell
+    assert (hst_run / "grasps.xml").read_text() == (tmp_path / "hmt" / "grasps.xml").read_text()
+
+
+def test_processes_backend_equals_threads(hst_run: Path, box_obj: Path, cache_dir: Path, tmp_path: Path) -> None:
+    cfg = load_config(None, small(box_obj, backend="processes", workers=2))
+    pipeline.run_pipeline(cfg, out=tmp_path / "proc", cache_dir=cache_dir)
+    assert (hst_run / "grasps.xml").read_text() == (tmp_path / "proc" / "grasps.xml").read_text()
+
+
+def test_rescore_reproduces_and_relabels(hst_run: Path) -> None:
+    run = pipeline.load_run(hst_run)
+    results, changes, _ = pipeline.rescore_run(hst_run, run.config.metric, write=False)
+    assert changes == {}
+    saved = json.loads((hst_run / "results.json").read_text())
+    assert [r.outcome.value for r in results] == [c["outcome"] for c in saved["candidates"]]
+    strict = MetricConfig(pos_th=1e-9, rot_th=1e-9, threshold=1.0, discovered_threshold=1.0)
+    results2, changes2, _ = pipeline.rescore_run(hst_run, strict, write=True)
+    assert sum(changes2.values()) > 0
+    assert (hst_run / "rescored" / "grasps.xml").is_file()
+
+
+def test_resume_after_interruption(box_obj: Path, cache_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cfg = load_config(None, small(box_obj, mode="hst"))
+    out = tmp_path / "resumed"
+    monkeypatch.setattr(pipeline, "BLOCK", 2)
+    calls = {"n": 0}
+
+    def stop_after_two(done: int, total: int, counts: dict[str, int], elapsed: float) -> None:
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.run_pipeline(cfg, out=out, cache_dir=cache_dir, progress=stop_after_two)
+    assert list((out / "parts").glob("part_*.npz"))
+    assert not (out / "run.json").exists()
+    summary = pipeline.run_pipeline(cfg, out=out, cache_dir=cache_dir)
+    assert summary.resumed_candidates >= 4
+    ref = tmp_path / "fresh"
+    pipeline.run_pipeline(cfg, out=ref, cache_dir=cache_dir)
+    assert (out / "grasps.xml").read_text() == (ref / "grasps.xml").read_text()
+
+
+def test_refuses_to_mix_runs(hst_run: Path, box_obj: Path, cache_dir: Path) -> None:
+    with pytest.raises(InputError, match="--force"):
+        pipeline.run_pipeline(load_config(None, small(box_obj, mode="hst")), out=hst_run, cache_dir=cache_dir)
+
+
+def test_config_errors_name_the_key(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="sampler.num_sample'"):
+        load_config(None, {"sampler.num_sample": 3})
+    with pytest.raises(ConfigError, match="trial.close_steps"):
+        load_config(None, {"trial.close_steps": "many"})
+    with pytest.raises(ConfigError, match="mode"):
+        load_config(None, {"mode": "fast"})
+    p = tmp_path / "cfg.json"
+    p.write_text(json.dumps({"metric": {"threshold": 0.7}, "trial": {"gravity": "six"}}))
+    cfg = load_config(p, {"seed": 3})
+    assert cfg.metric.threshold == 0.7 and len(cfg.trial.gravity) == 6 and cfg.seed == 3
+    # the saved config loads back to the same tree
+    saved = tmp_path / "saved.json"
+    saved.write_text(json.dumps(cfg.to_json()))
+    assert load_config(saved) == cfg

@@ -1,0 +1,99 @@
+"""Trials: outcomes on constructed cases, and the batched path against the Python reference."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from pbss_engine.gripper import load_gripper
+from pbss_engine.mesh import object_from_trimesh
+from pbss_engine.metric import MetricConfig, Outcome, score_poses
+from pbss_engine.sampling import Candidate
+from pbss_engine.scene import PhysicsConfig, prepare_scene
+from pbss_engine.transforms import Pose, axis_angle_quat
+from pbss_engine.trial import GRAVITY_SETS, TrialConfig, TrialRunner
+
+BOX = object_from_trimesh(trimesh.creation.box((0.04, 0.04, 0.04)), name="box40")
+
+
+def cand(cid: str, pos: tuple[float, float, float] = (0.0, 0.0, 0.0), quat: np.ndarray | None = None,
+         mode: str = "outer") -> Candidate:
+    pose = Pose.from_arrays(pos, [1.0, 0, 0, 0] if quat is None else quat)
+    return Candidate(id=cid, mode=mode, width=0.04, object_in_gripper=pose, gripper_in_object=pose.inverse(),  # type: ignore[arg-type]
+                     sample_point=(0.0, 0.0, 0.0))
+
+
+@pytest.fixture(scope="module")
+def franka_box(cache_dir: Path):  # type: ignore[no-untyped-def]
+    return prepare_scene(BOX, load_gripper("franka_hand"), cache_dir=cache_dir)
+
+
+def test_centred_box_is_good_and_below_fingertips_falls(franka_box) -> None:  # type: ignore[no-untyped-def]
+    runner = TrialRunner(franka_box, TrialConfig())
+    good, fall = runner.run([cand("good"), cand("low", (0.0, 0.0, -0.06))])
+    assert score_poses(good.poses, good.fell, MetricConfig()).outcome is Outcome.GOOD
+    assert fall.fell and fall.steps < TrialConfig().nstep  # stopped early
+    assert score_poses(fall.poses, fall.fell, MetricConfig()).outcome is Outcome.FALL
+
+
+def test_flared_rod_slides_into_a_new_grasp(cache_dir: Path) -> None:
+    """Discovered: a slippery rod slides down through the pads until its flare wedges in."""
+    rod = trimesh.creation.box((0.016, 0.016, 0.04))
+    rod.apply_translation([0, 0, -0.02])
+    corners = [[sx * h, sy * h, z] for h, z in ((0.008, 0.0), (0.02, 0.02)) for sx in (-1, 1) for sy in (-1, 1)]
+    flared = object_from_trimesh(
+        trimesh.boolean.union([rod, trimesh.convex.convex_hull(np.array(corners))], engine="manifold"), name="flared_rod"
+    )
+    scene = prepare_scene(flared, load_gripper("franka_hand"), cache_dir=cache_dir,
+                          physics=PhysicsConfig(friction=0.01, density=20000.0))
+    t = TrialRunner(scene, TrialConfig()).run([cand("rod", (0.0, 0.0, 0.012))])[0]
+    s = score_poses(t.poses, t.fell, MetricConfig())
+    assert s.outcome is Outcome.DISCOVERED, s
+    assert t.poses[-1, 2] < t.poses[0, 2] - 0.01  # it slid more than a centimetre, then held
+    assert np.linalg.norm(t.poses[-1, :3] - t.poses[-3, :3]) < 1e-4
+
+
+def test_rollout_matches_python_reference(franka_box) -> None:  # type: ignore[no-untyped-def]
+    runner = TrialRunner(franka_box, TrialConfig())
+    cs = [cand("a"), cand("b", (0.0, 0.004, 0.005), axis_angle_quat([0, 0, 1], 0.3)), cand("c", (0.0, 0.0, -0.06))]
+    fast = runner.run(cs)
+    for c, f in zip(cs, fast, strict=True):
+        ref = runner.reference_trajectory(c)
+        assert ref.fell == f.fell and ref.steps == f.steps
+        np.testing.assert_array_equal(ref.poses, f.poses)
+        np.testing.assert_array_equal(ref.qpos, f.qpos)
+        np.testing.assert_array_equal(ref.contacts, f.contacts)
+
+
+def test_threads_and_batching_do_not_change_results(franka_box) -> None:  # type: ignore[no-untyped-def]
+    cs = [cand(f"c{i}", (0.0, 0.002 * (i % 3), 0.004 * (i % 4) - 0.006), axis_angle_quat([0, 1, 0], 0.2 * i))
+          for i in range(8)]
+    one = TrialRunner(franka_box, TrialConfig(batch_size=3), nthread=1).run(cs)
+    many = TrialRunner(franka_box, TrialConfig(batch_size=8), nthread=2).run(cs)
+    for a, b in zip(one, many, strict=True):
+        assert a.candidate_id == b.candidate_id
+        np.testing.assert_array_equal(a.poses, b.poses)
+        assert a.fell == b.fell
+
+
+def test_gravity_directions(franka_box) -> None:  # type: ignore[no-untyped-def]
+    cfg = TrialConfig(gravity=GRAVITY_SETS["six"])
+    trajs = TrialRunner(franka_box, cfg, nthread=2).run([cand("g")])
+    assert [t.gravity_id for t in trajs] == list(range(6))
+    assert all(not t.fell for t in trajs)  # a centred 70 N grip holds a 26 g box every way
+
+
+def test_trial_config_errors() -> None:
+    from pbss_engine.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="record_every"):
+        TrialConfig(lift_steps=201)
+    with pytest.raises(ConfigError, match="lift_height"):
+        TrialConfig(lift_height=0.5)
+    with pytest.raises(ConfigError, match="gravity"):
+        TrialConfig(gravity=((0.0, 0.0, 0.0),))
+    assert replace(TrialConfig(), hold_steps=300).nstep == 600
