@@ -1,11 +1,411 @@
-"""``pbss eval``: the paper's evaluation metrics (being written: see issue 6)."""
+"""``pbss eval``: the paper's evaluation of a run (similarity, centring, robustness, time per grasp).
+
+One run folder is one object. For each, :func:`evaluate_run` measures
+
+- **similarity** (Eq. 6, :mod:`pbss_engine.eval_similarity`) of the run's grasps to reference
+  grasps: per reference, the most similar grasp of the run; the object's mean;
+- **off-centring** (Section 5.3, :mod:`pbss_engine.eval_centring`) of every kept grasp [mm];
+- **robustness** (:mod:`pbss_engine.eval_robustness`): the fraction of the good grasps (a seeded
+  sample of at most ``robust_max``) that still hold under each perturbation and under all;
+- **time per grasp** from ``run.json`` (the paper's Table 1: sampling start to the end of
+  validation over the grasps above the threshold; CoACD apart, it is cached).
+
+:func:`write_report` writes ``report.json`` (keys ``similarity``, ``off_centring_mm``,
+``robustness``, ``time_per_grasp_s``, each with ``objects`` and ``overall``), ``report.md`` and
+PNG plots.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pbss_engine import __version__
+from pbss_engine.errors import InputError
+from pbss_engine.eval_centring import CentringResult, off_centring, pad_box, surface_points
+from pbss_engine.eval_robustness import DEFAULT_PERTURBATIONS, Perturbation, RobustnessResult, robustness
+from pbss_engine.eval_similarity import (
+    SHAPE_KINDS,
+    SimilarityConfig,
+    SimilarityResult,
+    match_references,
+    parse_shape,
+    reference_set,
+)
+from pbss_engine.export import Grasp, GraspSet, read_grasps_xml, write_grasps_xml
+
+STAGES = ("sampling", "scene", "decomposition", "simulation", "scoring", "export", "total")
+
+
+@dataclass(frozen=True)
+class TimePerGrasp:
+    """Timings of a run [s]. per_valid_grasp: (sampling + scene − decomposition + simulation) /
+    valid grasps, the paper's Table 1 definition; per_stage: each stage's seconds / valid grasps."""
+
+    valid: int
+    stages: dict[str, float]
+    per_valid_grasp: float
+    coacd_s: float  # CoACD's own time for this object (when it ran; cached afterwards)
+    coacd_cached: bool
+    workers: int
+    cpus: int
+
+    @property
+    def per_stage(self) -> dict[str, float]:
+        return {k: v / self.valid if self.valid else float("nan") for k, v in self.stages.items()}
+
+    @property
+    def pipeline_s(self) -> float:
+        s = self.stages
+        return s.get("sampling", 0.0) + s.get("scene", 0.0) - s.get("decomposition", 0.0) + s.get("simulation", 0.0)
+
+    @property
+    def core_seconds_per_valid_grasp(self) -> float:
+        return self.per_valid_grasp * self.workers
+
+
+def time_per_grasp(run: dict[str, Any]) -> TimePerGrasp:
+    """The timings of a run from its ``run.json`` (as a dict)."""
+    t = run.get("timings_s", {})
+    counts = run.get("counts", {})
+    valid = int(counts.get("good", 0)) + int(counts.get("discovered", 0))
+    stages = {k: float(t[k]) for k in STAGES if k in t}
+    scene = run.get("scene", {})
+    tg = TimePerGrasp(valid, stages, float("nan"), float(scene.get("decomposition_seconds", t.get("decomposition", 0.0))),
+                      bool(scene.get("cached", False)), int(run.get("machine", {}).get("workers", 1)),
+                      int(run.get("machine", {}).get("cpus", 1)))
+    per = tg.pipeline_s / valid if valid else float("nan")
+    return TimePerGrasp(tg.valid, tg.stages, per, tg.coacd_s, tg.coacd_cached, tg.workers, tg.cpus)
+
+
+@dataclass(frozen=True)
+class ObjectEval:
+    """Everything measured on one run (one object)."""
+
+    name: str
+    folder: str
+    gripper: str
+    grasps: tuple[Grasp, ...] = field(repr=False)  # the run's kept grasps (good + discovered)
+    timing: TimePerGrasp
+    centring: CentringResult
+    similarity: SimilarityResult | None = None
+    reference: str | None = None  # where the references came from
+    references: tuple[Grasp, ...] = field(default=(), repr=False)
+    robustness: RobustnessResult | None = None
+
+    @property
+    def scores(self) -> np.ndarray:
+        return np.array([g.score for g in self.grasps])
+
+
+def load_reference(spec: str, *, hand: Any, gripper: str) -> tuple[list[Grasp], str]:
+    """References from a grasps XML path or an analytic shape (``box:…``); returns them and a label."""
+    kind = spec.partition(":")[0]
+    if kind in SHAPE_KINDS and not Path(spec).exists():
+        shape = parse_shape(spec)
+        return list(reference_set(shape, hand, gripper=gripper).grasps), f"analytic {shape.label}"
+    p = Path(spec)
+    if not p.is_file():
+        raise InputError(
+            f"reference '{spec}' is neither a grasps XML file nor an analytic shape: give a path to a "
+            "grasps.xml or box:WxDxH, cylinder:RxH, ring:RinxRoutxH (metres)"
+        )
+    gs = read_grasps_xml(p).grasps
+    if not gs:
+        raise InputError(f"reference XML '{p}' holds no <grasp>: give one with at least one grasp")
+    return list(gs), str(p)
+
+
+def evaluate_run(
+    folder: Path,
+    *,
+    reference: str | None = None,
+    similarity: SimilarityConfig | None = None,
+    robust: bool = True,
+    robust_max: int = 100,
+    perturbations: Sequence[Perturbation] = DEFAULT_PERTURBATIONS,
+    workers: int = 0,
+    cache_dir: Path | None = None,
+    seed: int = 0,
+    name: str | None = None,
+) -> ObjectEval:
+    """Evaluate a finished run folder. reference: a grasps XML path or an analytic shape spec.
+
+    robust_max: at most this many good grasps (a seeded sample) are re-simulated; 0 = all.
+    workers: threads for the robustness trials; 0 = the run's own count.
+    """
+    import os
+
+    from pbss_engine.config import RunConfig, from_dict
+    from pbss_engine.gripper import load_gripper
+    from pbss_engine.mesh import load_mesh
+    from pbss_engine.sampling import load_candidates
+
+    f = Path(folder)
+    if not (f / "run.json").is_file() or not (f / "grasps.xml").is_file():
+        raise InputError(f"'{f}' is not a finished PBSS run (no run.json or grasps.xml): give the --out folder of `pbss run`")
+    run = json.loads((f / "run.json").read_text())
+    cfg: RunConfig = from_dict(RunConfig, run["config"])
+    gripper = load_gripper(cfg.gripper)
+    hand = gripper.geometry
+    obj = load_mesh(run["object"]["path"], scale=float(run["object"]["scale"]))
+    grasps = tuple(read_grasps_xml(f / "grasps.xml").grasps)
+
+    pts = surface_points(obj.mesh, seed=seed)
+    centring = off_centring(pts, grasps, hand, pads=pad_box(gripper))
+
+    sim = None
+    label = None
+    refs: list[Grasp] = []
+    if reference is not None:
+        refs, label = load_reference(reference, hand=hand, gripper=gripper.name)
+        sim = match_references(refs, grasps, similarity)
+
+    rob = None
+    if robust:
+        by_id = {c.id: c for c in load_candidates(f / "candidates.json").candidates}
+        good = [by_id[g.id] for g in grasps if g.kind == "good" and g.id in by_id]
+        if robust_max and len(good) > robust_max:
+            pick = np.sort(np.random.default_rng(seed).choice(len(good), robust_max, replace=False))
+            good = [good[i] for i in pick]
+        nthread = workers or int(run.get("machine", {}).get("workers", 0)) or (os.cpu_count() or 1)
+        rob = robustness(obj, gripper, good, physics=cfg.physics, decomposition=cfg.decomposition, trial=cfg.trial,
+                         metric=cfg.metric, perturbations=perturbations, workers=nthread, cache_dir=cache_dir, seed=seed)
+    return ObjectEval(
+        name=name or Path(run["object"]["path"]).stem,
+        folder=str(f),
+        gripper=gripper.name,
+        grasps=grasps,
+        timing=time_per_grasp(run),
+        centring=centring,
+        similarity=sim,
+        reference=label,
+        references=tuple(refs),
+        robustness=rob,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Numbers
+
+
+def _f(x: float) -> float | None:
+    """JSON-safe float: NaN → null."""
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def box_stats(values: np.ndarray) -> dict[str, float | int | None]:
+    """Box-plot numbers of finite values: quartiles, 1.5·IQR whiskers, mean, n."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return {"n": 0, "mean": None, "median": None, "q1": None, "q3": None, "whisker_low": None,
+                "whisker_high": None, "p90": None, "max": None}
+    q1, med, q3, p90 = np.percentile(v, [25, 50, 75, 90])
+    iqr = q3 - q1
+    return {
+        "n": int(v.size),
+        "mean": float(v.mean()),
+        "median": float(med),
+        "q1": float(q1),
+        "q3": float(q3),
+        "whisker_low": float(v[v >= q1 - 1.5 * iqr].min()),
+        "whisker_high": float(v[v <= q3 + 1.5 * iqr].max()),
+        "p90": float(p90),
+        "max": float(v.max()),
+    }
+
+
+def report_dict(evals: Sequence[ObjectEval], *, similarity: SimilarityConfig | None = None) -> dict[str, Any]:
+    """The numbers of ``report.json``."""
+    sim_cfg = similarity or SimilarityConfig()
+    out: dict[str, Any] = {}
+
+    sim_objs: dict[str, dict[str, Any]] = {}
+    for e in evals:
+        if e.similarity is not None:
+            s = e.similarity
+            sim_objs[e.name] = {
+                "mean": _f(s.mean),
+                "references": len(s.reference_ids),
+                "reference": e.reference,
+                "unmatched": int((s.match < 0).sum()),
+                "per_reference": [round(float(x), 5) for x in s.best],
+            }
+    means = [v["mean"] for v in sim_objs.values() if v["mean"] is not None]
+    pooled = np.concatenate([e.similarity.best for e in evals if e.similarity is not None] or [np.zeros(0)])
+    out["similarity"] = {
+        "definition": {"max_dist_m": sim_cfg.max_dist, "w_t": sim_cfg.w_t, "w_r": sim_cfg.w_r,
+                       "rotation_distance": sim_cfg.rotation_distance, "symmetric": sim_cfg.symmetric,
+                       "same_mode": sim_cfg.same_mode},
+        "objects": sim_objs,
+        "overall": {"mean_of_objects": _f(float(np.mean(means))) if means else None,
+                    "mean_of_references": _f(float(pooled.mean())) if pooled.size else None,
+                    "objects": len(means)},
+    }
+
+    oc_objs: dict[str, dict[str, Any]] = {}
+    for e in evals:
+        mm = e.centring.off_centring_mm
+        oc_objs[e.name] = {**box_stats(mm), "grasps": len(e.grasps), "missing": int((~np.isfinite(mm)).sum()),
+                           "values": [round(float(x), 4) for x in mm[np.isfinite(mm)]]}
+    all_mm = np.concatenate([e.centring.off_centring_mm for e in evals] or [np.zeros(0)])
+    obj_means = [v["mean"] for v in oc_objs.values() if v["mean"] is not None]
+    out["off_centring_mm"] = {
+        "objects": oc_objs,
+        "overall": {**box_stats(all_mm), "mean_of_objects": _f(float(np.mean(obj_means))) if obj_means else None},
+    }
+
+    rb_objs: dict[str, dict[str, Any]] = {}
+    held_all: list[np.ndarray] = []
+    names: tuple[str, ...] = ()
+    for e in evals:
+        r = e.robustness
+        if r is None:
+            continue
+        names = r.perturbations
+        rb_objs[e.name] = {"grasps": len(r.grasp_ids), "fraction": _f(r.fraction),
+                           "per_perturbation": {k: _f(v) for k, v in r.per_perturbation().items()},
+                           "seconds": r.seconds}
+        held_all.append(r.held)
+    if held_all:
+        h = np.concatenate(held_all, axis=1)
+        overall_rb: dict[str, Any] = {"grasps": int(h.shape[1]), "fraction": _f(float(h.all(axis=0).mean())) if h.size else None,
+                                      "per_perturbation": {n: _f(float(h[i].mean())) if h.shape[1] else None
+                                                           for i, n in enumerate(names)}}
+    else:
+        overall_rb = {"grasps": 0, "fraction": None, "per_perturbation": {}}
+    out["robustness"] = {"perturbations": list(names), "objects": rb_objs, "overall": overall_rb}
+
+    tp_objs: dict[str, dict[str, Any]] = {}
+    for e in evals:
+        t = e.timing
+        tp_objs[e.name] = {
+            "per_valid_grasp": _f(t.per_valid_grasp),
+            "core_seconds_per_valid_grasp": _f(t.core_seconds_per_valid_grasp),
+            "valid_grasps": t.valid,
+            "stages_s": t.stages,
+            "per_stage_per_valid_grasp": {k: _f(v) for k, v in t.per_stage.items()},
+            "coacd_s": t.coacd_s,
+            "coacd_cached": t.coacd_cached,
+            "workers": t.workers,
+            "cpus": t.cpus,
+        }
+    valid = sum(e.timing.valid for e in evals)
+    secs = sum(e.timing.pipeline_s for e in evals)
+    core = sum(e.timing.pipeline_s * e.timing.workers for e in evals)
+    out["time_per_grasp_s"] = {
+        "objects": tp_objs,
+        "overall": {"per_valid_grasp": _f(secs / valid) if valid else None,
+                    "core_seconds_per_valid_grasp": _f(core / valid) if valid else None,
+                    "valid_grasps": valid, "pipeline_s": secs,
+                    "coacd_s": float(sum(e.timing.coacd_s for e in evals))},
+    }
+    return out
+
+
+def write_report(out: Path, evals: Sequence[ObjectEval], *, similarity: SimilarityConfig | None = None,
+                 plots: bool = True) -> dict[str, Any]:
+    """Write ``report.json``, ``report.md`` and (with ``plots``) PNGs into ``out``; returns the numbers."""
+    from pbss_engine.eval_report import write_markdown, write_plots
+    from pbss_engine.mesh import atomic_write_bytes
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = report_dict(evals, similarity=similarity)
+    atomic_write_bytes(out / "report.json", json.dumps(data, indent=1).encode())
+    for e in evals:
+        if e.reference is not None and e.reference.startswith("analytic"):
+            gs = GraspSet(object=e.reference.split()[-1], scale=1.0, gripper=e.gripper, generator=f"pbss {__version__} analytic",
+                          grasps=list(e.references))
+            write_grasps_xml(out / f"references_{e.name}.xml", gs)
+    images = write_plots(out, evals, data) if plots else []
+    atomic_write_bytes(out / "report.md", write_markdown(evals, data, images).encode())
+    return data
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("eval", help="similarity, centring, robustness and time per grasp of a run")
-    p.add_argument("run_dir")
-    p.set_defaults(handler=lambda args: 1)
+    p = sub.add_parser(
+        "eval",
+        help="similarity, centring, robustness and time per grasp of one or more runs",
+        description="Evaluate finished runs (one object each) as the paper does; writes report.md, report.json and plots.",
+    )
+    p.add_argument("run_dir", nargs="+", type=Path, help="run folder(s) of `pbss run`")
+    p.add_argument("--out", type=Path, default=None, help="report folder (default: RUN_DIR/eval)")
+    p.add_argument("--reference", dest="references", action="append", default=None, metavar="XML|SHAPE",
+                   help="reference grasps: a grasps XML, or an analytic shape; once per run, in order")
+    p.add_argument("--analytic", dest="references", action="append", metavar="SHAPE",
+                   help="analytic references box:WxDxH, cylinder:RxH or ring:RinxRoutxH [m], the run's mesh frame")
+    p.add_argument("--max-dist", type=float, default=0.08, help="similarity: distance scoring 0 [m] (default 0.08)")
+    p.add_argument("--w-t", type=float, default=0.7, help="similarity: translation weight (rotation = 1 - w_t)")
+    p.add_argument("--rd", choices=["angle", "dot"], default="angle", help="rotation distance: angle/pi or 1-|q.q'|")
+    p.add_argument("--robust-max", type=int, default=100, help="good grasps re-simulated per object (0 = all)")
+    p.add_argument("--no-robustness", action="store_true", help="skip the perturbed re-runs")
+    p.add_argument("--workers", type=int, default=0, help="threads for the re-runs (0 = as the run)")
+    p.add_argument("--cache", type=Path, default=None, help="cache folder (default: $PBSS_CACHE or ~/.cache/pbss)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-plots", action="store_true", help="no PNGs (no matplotlib needed)")
+    p.set_defaults(handler=cmd_eval)
+
+
+def _check_eval_args(args: argparse.Namespace) -> list[str | None]:
+    refs = args.references or []
+    if refs and len(refs) != len(args.run_dir):
+        raise InputError(
+            f"{len(refs)} reference(s) for {len(args.run_dir)} run(s): give one --reference/--analytic per run, "
+            "in the order of the runs, or none"
+        )
+    if args.robust_max < 0:
+        raise InputError(f"--robust-max must be ≥ 0 (0 = all), got {args.robust_max}")
+    if args.workers < 0:
+        raise InputError(f"--workers must be ≥ 0, got {args.workers}")
+    if not 0.0 <= args.w_t <= 1.0:
+        raise InputError(f"--w-t must lie in [0, 1], got {args.w_t}")
+    return list(refs) if refs else [None] * len(args.run_dir)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    refs = _check_eval_args(args)
+    sim = SimilarityConfig(max_dist=args.max_dist, w_t=args.w_t, w_r=1.0 - args.w_t, rotation_distance=args.rd)
+    out = args.out or Path(args.run_dir[0]) / "eval"
+    evals: list[ObjectEval] = []
+    for folder, ref in zip(args.run_dir, refs, strict=True):
+        e = evaluate_run(folder, reference=ref, similarity=sim, robust=not args.no_robustness,
+                         robust_max=args.robust_max, workers=args.workers, cache_dir=args.cache, seed=args.seed)
+        if any(o.name == e.name for o in evals):
+            e = replace(e, name=f"{e.name}@{Path(folder).name}")
+        evals.append(e)
+    data = write_report(out, evals, similarity=sim, plots=not args.no_plots)
+    for line in summary_lines(data):
+        print(line)  # noqa: T201
+    print(f"report: {out / 'report.md'}, {out / 'report.json'}")  # noqa: T201
+    return 0
+
+
+def summary_lines(data: dict[str, Any]) -> list[str]:
+    """A few lines of the overall numbers."""
+
+    def fmt(v: float | None, spec: str) -> str:
+        return "n/a" if v is None else format(v, spec)
+
+    s = data["similarity"]["overall"]["mean_of_objects"]
+    oc = data["off_centring_mm"]["overall"]
+    rb = data["robustness"]["overall"]
+    tp = data["time_per_grasp_s"]["overall"]
+    return [
+        f"similarity      {fmt(s, '.4f')} (mean of {data['similarity']['overall']['objects']} object(s) with references)",
+        f"off-centring    mean {fmt(oc['mean'], '.3f')} mm, median {fmt(oc['median'], '.3f')} mm over {oc['n']} grasps",
+        f"robustness      {fmt(None if rb['fraction'] is None else 100 * rb['fraction'], '.1f')} % of {rb['grasps']} good grasps hold under every perturbation",
+        f"time per grasp  {fmt(tp['per_valid_grasp'], '.4f')} s per valid grasp ({tp['valid_grasps']} valid), "
+        f"CoACD {tp['coacd_s']:.2f} s apart",
+    ]
