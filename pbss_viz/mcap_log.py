@@ -1,0 +1,283 @@
+"""A run as MCAP with Foxglove schemas, so the file opens in Foxglove (and in rerun).
+
+Channels (log time = the ``replay`` time line of :mod:`pbss_viz.rerun_log`: trials end to end)::
+
+    /tf              foxglove.FrameTransform   world → object, world → gripper/<link>, per saved frame
+    /scene           foxglove.SceneUpdate      static meshes: one entity per body (frame-locked)
+    /trial/label     foxglove.SceneUpdate      a text over the object: trial, outcome, score (outcome colour)
+    /contacts        foxglove.SceneUpdate      contact points and normal-force arrows (rebuilt, approximate)
+    /metric/pose     foxglove.PoseInFrame      the recorded poses the metric scores, in gripper/g_ref
+    /metric/score    JSON                      per recorded pose: running score, movement terms
+    /trial/forces    JSON                      per recorded pose: per-finger net force [N] and contact count
+    /trial/outcome   JSON                      at each trial's end: outcome, score, St, Sr, tm, rm, colour
+    /run/summary     JSON                      once: outcome counts, score histogram, metric thresholds
+
+Quaternions are converted to Foxglove's xyzw at the edge (:func:`pbss_viz.geometry.wxyz_to_xyzw`).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from pbss_engine.config import RunConfig, to_jsonable
+from pbss_engine.errors import MissingDependencyError
+from pbss_engine.metric import MetricConfig
+from pbss_engine.pipeline import CandidateResult, RunSummary, count_outcomes
+from pbss_engine.sampling import Candidate
+from pbss_engine.scene import Scene
+from pbss_engine.trial import Trajectory
+from pbss_viz.geometry import HULL_GROUP, body_poses, scene_meshes, viewed_bodies, wxyz_to_xyzw
+from pbss_viz.palette import outcome_rgb
+from pbss_viz.replay import RunReplay, StateReplayer, TrialView, interval_movement, running_scores
+from pbss_viz.rerun_log import FINGERS, FORCE_SCALE, HIST_BINS
+
+TOPICS = ("/tf", "/scene", "/trial/label", "/contacts", "/metric/pose", "/metric/score", "/trial/forces",
+          "/trial/outcome", "/run/summary")
+
+_NUM = {"type": "number"}
+_STR = {"type": "string"}
+_INT = {"type": "integer"}
+
+
+def _schema(props: dict[str, Any]) -> dict[str, Any]:
+    return {"type": "object", "properties": props}
+
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "/metric/score": _schema({"trial": _STR, "candidate_id": _STR, "gravity_id": _INT, "sim_time": _NUM,
+                              "score": _NUM, "translation": _NUM, "rotation": _NUM}),
+    "/trial/forces": _schema({"trial": _STR, "sim_time": _NUM, **{f"force_{f}": _NUM for f in FINGERS},
+                              **{f"contacts_{f}": _INT for f in FINGERS}}),
+    "/trial/outcome": _schema({"trial": _STR, "candidate_id": _STR, "gravity_id": _INT, "mode": _STR,
+                               "outcome": _STR, "score": _NUM, "st": _NUM, "sr": _NUM, "tm": _NUM, "rm": _NUM,
+                               "second_half": _NUM, "fell": {"type": "boolean"}, "color": _STR}),
+    "/run/summary": _schema({"counts": {"type": "object"}, "score_histogram": {"type": "object"},
+                             "metric": {"type": "object"}, "trials": _INT}),
+}
+
+
+SCHEMA_NAMES = {"/metric/score": "pbss.MetricScore", "/trial/forces": "pbss.TrialForces",
+                "/trial/outcome": "pbss.TrialOutcome", "/run/summary": "pbss.RunSummary"}
+
+
+def _fox() -> tuple[Any, Any, Any]:
+    try:
+        import foxglove
+        from foxglove import channels, messages
+    except ImportError as e:  # pragma: no cover
+        raise MissingDependencyError("foxglove-sdk", "MCAP logging") from e
+    return foxglove, channels, messages
+
+
+def _ns(t: float) -> int:
+    return round(t * 1e9)
+
+
+class McapLogger:
+    """Writes scenes and trials to one MCAP file (its own foxglove Context: no global state)."""
+
+    def __init__(self, path: Path | str, metric: MetricConfig, *, gap: float = 0.25, contacts: bool = True) -> None:
+        fox, ch, self.M = _fox()
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.ctx = fox.Context()
+        self.writer = fox.open_mcap(str(self.path), allow_overwrite=True, context=self.ctx)
+        self.metric = metric
+        self.gap = gap
+        self.contacts = contacts
+        self.offset = 0.0
+        self.trials_logged = 0
+        self.scores: list[float] = []
+        self.tf = ch.FrameTransformChannel("/tf", context=self.ctx)
+        self.scene_ch = ch.SceneUpdateChannel("/scene", context=self.ctx)
+        self.label_ch = ch.SceneUpdateChannel("/trial/label", context=self.ctx)
+        self.contact_ch = ch.SceneUpdateChannel("/contacts", context=self.ctx)
+        self.pose_ch = ch.PoseInFrameChannel("/metric/pose", context=self.ctx)
+        self.json = {
+            t: fox.Channel(t, schema=fox.Schema(name=SCHEMA_NAMES[t], encoding="jsonschema", data=json.dumps(s).encode()),
+                           message_encoding="json", context=self.ctx)
+            for t, s in SCHEMAS.items()
+        }
+        self._scene: Scene | None = None
+        self._replayer: StateReplayer | None = None
+        self._bodies: list[int] = []
+
+    # -- helpers ------------------------------------------------------------------------------
+
+    def _stamp(self, t: float) -> Any:
+        n = _ns(t)
+        return self.M.Timestamp(n // 1_000_000_000, n % 1_000_000_000)
+
+    def _vq(self, p: ArrayLike, q_wxyz: ArrayLike) -> tuple[Any, Any]:
+        M = self.M
+        p = np.asarray(p, float)
+        x, y, z, w = wxyz_to_xyzw(np.asarray(q_wxyz, float))
+        return (M.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                M.Quaternion(x=float(x), y=float(y), z=float(z), w=float(w)))
+
+    def _pose(self, p: ArrayLike, q_wxyz: ArrayLike) -> Any:
+        v, q = self._vq(p, q_wxyz)
+        return self.M.Pose(position=v, orientation=q)
+
+    def _color(self, rgb: ArrayLike, a: float = 1.0) -> Any:
+        c = np.asarray(rgb, float)
+        return self.M.Color(r=float(c[0]), g=float(c[1]), b=float(c[2]), a=float(a))
+
+    # -- static -------------------------------------------------------------------------------
+
+    def log_scene(self, scene: Scene, trial_cfg: Any) -> None:
+        M = self.M
+        self._scene = scene
+        self._replayer = StateReplayer(scene, trial_cfg)
+        self._bodies = viewed_bodies(scene.model)
+        entities: dict[str, list[Any]] = {}
+        for g in scene_meshes(scene.model):
+            eid = "object_hulls" if g.group == HULL_GROUP else g.body
+            tri = M.TriangleListPrimitive(
+                pose=self._pose((0, 0, 0), (1, 0, 0, 0)),
+                points=[M.Point3(x=float(v[0]), y=float(v[1]), z=float(v[2])) for v in g.vertices],
+                indices=[int(i) for i in g.faces.ravel()],
+                color=self._color(g.rgba[:3], 0.35 if g.group == HULL_GROUP else g.rgba[3]),
+            )
+            entities.setdefault(eid, []).append((g.body, tri))
+        ents = []
+        for eid, prims in entities.items():
+            ents.append(M.SceneEntity(timestamp=self._stamp(0.0), frame_id=prims[0][0], id=eid, frame_locked=True,
+                                      triangles=[p for _, p in prims]))
+        self.scene_ch.log(M.SceneUpdate(entities=ents), log_time=0)
+
+    # -- per trial ----------------------------------------------------------------------------
+
+    def log_trial(self, trial: TrialView) -> None:
+        assert self._scene is not None and self._replayer is not None, "log_scene first"
+        M = self.M
+        t = trial.trajectory
+        t0 = self.offset
+        rgb = np.asarray(outcome_rgb(trial.outcome), float) / 255
+        model = self._scene.model
+        duration = float(t.qpos_times[-1]) if len(t.qpos) else (float(t.times[-1]) if len(t.times) else 0.0)
+        s = trial.score
+        label = M.SceneUpdate(entities=[M.SceneEntity(
+            timestamp=self._stamp(t0), frame_id="object", id="label", frame_locked=True,
+            texts=[M.TextPrimitive(pose=self._pose((0, 0, 0.06), (1, 0, 0, 0)), billboard=True, font_size=14.0,
+                                   scale_invariant=True, color=self._color(rgb),
+                                   text=f"{trial.key} {trial.outcome.value} {s.score:.3f}")],
+        )])
+        self.label_ch.log(label, log_time=_ns(t0))
+        if len(t.qpos):
+            poses = body_poses(model, self._replayer.data, t.qpos, self._bodies)
+            for k, qt in enumerate(t.qpos_times):
+                tt = t0 + float(qt)
+                for j, b in enumerate(self._bodies):
+                    v, q = self._vq(poses[k, j, :3], poses[k, j, 3:])
+                    self.tf.log(M.FrameTransform(timestamp=self._stamp(tt), parent_frame_id="world",
+                                                 child_frame_id=model.body(b).name, translation=v, rotation=q),
+                                log_time=_ns(tt))
+                if self.contacts:
+                    self._log_contacts(trial, k, tt)
+        run = running_scores(t.poses, t.fell, self.metric)
+        dp, dq = interval_movement(t.poses)
+        for i, st in enumerate(t.times):
+            tt = t0 + float(st)
+            self.pose_ch.log(M.PoseInFrame(timestamp=self._stamp(tt), frame_id="gripper/g_ref",
+                                           pose=self._pose(t.poses[i, :3], t.poses[i, 3:7])), log_time=_ns(tt))
+            self.json["/metric/score"].log({"trial": trial.key, "candidate_id": trial.candidate.id,
+                                            "gravity_id": t.gravity_id, "sim_time": float(st), "score": float(run[i]),
+                                            "translation": float(dp[i]), "rotation": float(dq[i])}, log_time=_ns(tt))
+            self.json["/trial/forces"].log({"trial": trial.key, "sim_time": float(st),
+                                            **{f"force_{f}": float(t.forces[i, j]) for j, f in enumerate(FINGERS)},
+                                            **{f"contacts_{f}": int(t.contacts[i, j]) for j, f in enumerate(FINGERS)}},
+                                           log_time=_ns(tt))
+        t_end = t0 + (float(t.times[-1]) if len(t.times) else duration)
+        r, g, b = outcome_rgb(trial.outcome)
+        self.json["/trial/outcome"].log({
+            "trial": trial.key, "candidate_id": trial.candidate.id, "gravity_id": t.gravity_id,
+            "mode": trial.candidate.mode, "outcome": trial.outcome.value, "score": s.score, "st": s.st, "sr": s.sr,
+            "tm": s.tm, "rm": s.rm, "second_half": s.second_half, "fell": t.fell, "color": f"#{r:02x}{g:02x}{b:02x}",
+        }, log_time=_ns(t_end))
+        self.scores.append(s.score)
+        self.trials_logged += 1
+        self.offset = t0 + duration + self.gap
+
+    def _log_contacts(self, trial: TrialView, k: int, tt: float) -> None:
+        M = self.M
+        assert self._replayer is not None
+        pts, normals, forces = self._replayer.object_contacts(trial, k)
+        magenta = self._color((1.0, 0.0, 1.0))
+        arrows, spheres = [], []
+        for p, n, f in zip(pts, normals, forces, strict=True):
+            arrows.append(M.ArrowPrimitive(pose=self._pose(p, _quat_x_to(n)), shaft_length=float(f * FORCE_SCALE),
+                                           shaft_diameter=0.0015, head_length=0.004, head_diameter=0.003,
+                                           color=magenta))
+            spheres.append(M.SpherePrimitive(pose=self._pose(p, (1, 0, 0, 0)), size=M.Vector3(x=0.004, y=0.004, z=0.004),
+                                             color=magenta))
+        self.contact_ch.log(M.SceneUpdate(entities=[M.SceneEntity(timestamp=self._stamp(tt), frame_id="world",
+                                                                  id="contacts", arrows=arrows, spheres=spheres)]),
+                            log_time=_ns(tt))
+
+    def log_summary(self, counts: dict[str, int]) -> None:
+        hist, edges = np.histogram(np.asarray(self.scores, float), bins=HIST_BINS, range=(0.0, 1.0))
+        self.json["/run/summary"].log({
+            "counts": counts, "trials": self.trials_logged,
+            "score_histogram": {"edges": edges.tolist(), "counts": hist.tolist()},
+            "metric": to_jsonable(self.metric),
+        }, log_time=_ns(self.offset))
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def _quat_x_to(n: np.ndarray) -> np.ndarray:
+    """wxyz quaternion turning +X onto unit vector ``n`` (Foxglove arrows point along +X)."""
+    x = np.array([1.0, 0.0, 0.0])
+    n = np.asarray(n, float) / max(1e-12, float(np.linalg.norm(n)))
+    c = float(np.dot(x, n))
+    if c < -1 + 1e-9:
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    axis = np.cross(x, n)
+    q = np.array([1.0 + c, *axis])
+    return q / np.linalg.norm(q)
+
+
+def write_mcap(replay: RunReplay, path: Path | str, trials: Sequence[TrialView] | None = None, *,
+               contacts: bool = True) -> Path:
+    """Write a saved run (or some of its trials) to ``path``."""
+    trials = replay.trials if trials is None else trials
+    log = McapLogger(path, replay.metric, contacts=contacts)
+    try:
+        log.log_scene(replay.scene, replay.config.trial)
+        for t in trials:
+            log.log_trial(t)
+        log.log_summary(count_outcomes(replay.results))
+    finally:
+        log.close()
+    return Path(path)
+
+
+class McapObserver:
+    """A :class:`pbss_engine.pipeline.RunObserver` writing the run to an MCAP file as it goes."""
+
+    def __init__(self, path: Path | str, *, contacts: bool = True) -> None:
+        self.path = Path(path)
+        self.contacts = contacts
+        self.log: McapLogger | None = None
+
+    def on_start(self, scene: Scene, candidates: Sequence[Candidate], cfg: RunConfig) -> None:
+        self.log = McapLogger(self.path, cfg.metric, contacts=self.contacts)
+        self.log.log_scene(scene, cfg.trial)
+
+    def on_trial(self, candidate: Candidate, trajectories: Sequence[Trajectory], result: CandidateResult) -> None:
+        assert self.log is not None
+        for t in sorted(trajectories, key=lambda t: t.gravity_id):
+            self.log.log_trial(TrialView(candidate, t, result.scores[t.gravity_id]))
+
+    def on_end(self, summary: RunSummary) -> None:
+        assert self.log is not None
+        self.log.log_summary(summary.counts)
+        self.log.close()
