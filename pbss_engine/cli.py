@@ -297,8 +297,7 @@ def metric_from_args(args: argparse.Namespace, base: Any) -> Any:
             d[key] = v
     if getattr(args, "w_t", None) is not None:
         d["w_t"], d["w_r"] = args.w_t, 1.0 - args.w_t
-    if d["discovered_threshold"] < d["threshold"]:
-        d["discovered_threshold"] = d["threshold"]
+    d["discovered_threshold"] = max(d["discovered_threshold"], d["threshold"])
     m = from_dict(MetricConfig, d, "metric")
     return replace(m)
 

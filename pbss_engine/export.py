@@ -83,7 +83,7 @@ def read_grasps_xml(path: Path) -> GraspSet:
         raise InputError(f"cannot read grasps XML '{p}': {e}") from None
     if root.tag != "grasps":
         raise InputError(f"'{p}' is not a PBSS grasps XML (root <{root.tag}>, expected <grasps>)")
-    grasps = []
+    grasps: list[Grasp] = []
     for el in root.iter("grasp"):
         og = el.find("object_in_gripper")
         if og is not None:

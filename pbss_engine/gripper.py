@@ -194,7 +194,9 @@ def _geom_corners(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> np.ndarray:
 
 def _finger_groups(m: mujoco.MjModel, d_open: mujoco.MjData, d_closed: mujoco.MjData) -> tuple[list[int], list[int], list[int]]:
     """(left, right, palm) collision geoms, split by how they move between open and closed."""
-    left, right, palm = [], [], []
+    left: list[int] = []
+    right: list[int] = []
+    palm: list[int] = []
     for g in _collision_geoms(m):
         dy = d_open.geom_xpos[g, 1] - d_closed.geom_xpos[g, 1]
         if abs(dy) > 1e-3:
@@ -259,11 +261,12 @@ def _pad_geoms(m: mujoco.MjModel, d: mujoco.MjData, side: list[int]) -> list[int
 
 def pad_midpoint(model: mujoco.MjModel, ctrl: float = CTRL_CLOSED) -> np.ndarray:
     """World position of the midpoint between the pads' centres at a finger control."""
-    d_open = _settle(model, CTRL_OPEN)
+    d_open, d_closed = _settle(model, CTRL_OPEN), _settle(model, CTRL_CLOSED)
+    left, right, _ = _finger_groups(model, d_open, d_closed)
+    lpads, rpads = _pad_geoms(model, d_closed, left), _pad_geoms(model, d_closed, right)
     d = _settle(model, ctrl)
-    left, right, _ = _finger_groups(model, d_open, d)
-    lp = d.geom_xpos[_pad_geoms(model, d, left)].mean(axis=0)
-    rp = d.geom_xpos[_pad_geoms(model, d, right)].mean(axis=0)
+    lp = d.geom_xpos[lpads].mean(axis=0)
+    rp = d.geom_xpos[rpads].mean(axis=0)
     return np.asarray((lp + rp) / 2.0)
 
 
@@ -355,9 +358,8 @@ def standardise_mjcf(spec: mujoco.MjSpec, *, finger_actuator: str | None = None)
     if moving.sum() < 2:
         raise GripperError("the finger actuator does not move any collision geom: is it the right one?")
     mv = np.array(coll)[moving]
-    w, v = np.linalg.eigh(disp[moving].T @ disp[moving])
+    _, v = np.linalg.eigh(disp[moving].T @ disp[moving])
     axis = v[:, -1]
-    side = disp[moving] @ axis
     spread_lo = np.ptp(d_lo.geom_xpos[mv] @ axis)
     spread_hi = np.ptp(d_hi.geom_xpos[mv] @ axis)
     hi_is_closed = spread_hi < spread_lo

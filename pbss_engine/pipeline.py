@@ -33,8 +33,8 @@ from pbss_engine.metric import MetricConfig, Outcome, Score, score_poses, worst
 from pbss_engine.sampling import Candidate, load_candidates, sample_candidates, save_candidates
 from pbss_engine.scene import Scene, load_scene, prepare_scene
 from pbss_engine.store import load_trajectories, save_trajectories
-from pbss_engine.trial import TrialConfig, TrialRunner, Trajectory
 from pbss_engine.transforms import Pose
+from pbss_engine.trial import Trajectory, TrialConfig, TrialRunner
 
 BLOCK = 256  # candidates per resumable part
 
@@ -170,11 +170,11 @@ def default_out(cfg: RunConfig) -> Path:
 
 
 def versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
     import coacd  # noqa: F401
     import mujoco
     import trimesh
-
-    from importlib.metadata import PackageNotFoundError, version
 
     def v(name: str) -> str:
         try:

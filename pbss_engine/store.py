@@ -18,7 +18,7 @@ FORMAT_VERSION = 1
 def _ragged(parts: Sequence[np.ndarray], width: int, dtype: type) -> tuple[np.ndarray, np.ndarray]:
     offsets = np.zeros(len(parts) + 1, np.int64)
     offsets[1:] = np.cumsum([len(p) for p in parts])
-    flat = np.concatenate(parts).astype(dtype) if parts else np.zeros((0, width), dtype)
+    flat: np.ndarray = np.concatenate(parts).astype(dtype) if parts else np.zeros((0, width), dtype)
     return flat.reshape(-1, width) if width else flat, offsets
 
 

@@ -13,18 +13,18 @@ FloatArray = NDArray[np.float64]
 
 def quat_normalize(q: ArrayLike) -> FloatArray:
     """Unit quaternion(s) with non-negative w. q: (..., 4) wxyz."""
-    q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    sign = np.where(q[..., :1] < 0.0, -1.0, 1.0)
-    return np.asarray(q * sign)
+    a = np.asarray(q, dtype=float)
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    sign = np.where(a[..., :1] < 0.0, -1.0, 1.0)
+    return np.asarray(a * sign)
 
 
 def quat_mul(a: ArrayLike, b: ArrayLike) -> FloatArray:
     """Hamilton product a ⊗ b of wxyz quaternions, broadcasting over leading axes."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    qa = np.asarray(a, dtype=float)
+    qb = np.asarray(b, dtype=float)
+    aw, ax, ay, az = np.moveaxis(qa, -1, 0)
+    bw, bx, by, bz = np.moveaxis(qb, -1, 0)
     return np.stack(
         [
             aw * bw - ax * bx - ay * by - az * bz,
@@ -37,15 +37,14 @@ def quat_mul(a: ArrayLike, b: ArrayLike) -> FloatArray:
 
 
 def quat_conj(q: ArrayLike) -> FloatArray:
-    q = np.asarray(q, dtype=float)
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+    return np.asarray(q, dtype=float) * np.array([1.0, -1.0, -1.0, -1.0])
 
 
 def quat_to_mat(q: ArrayLike) -> FloatArray:
     """Rotation matrices (..., 3, 3) from wxyz quaternions (..., 4)."""
-    q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
+    a = np.asarray(q, dtype=float)
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(a, -1, 0)
     return np.stack(
         [
             np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
@@ -58,8 +57,8 @@ def quat_to_mat(q: ArrayLike) -> FloatArray:
 
 def mat_to_quat(m: ArrayLike) -> FloatArray:
     """wxyz quaternions (..., 4), w ≥ 0, from rotation matrices (..., 3, 3)."""
-    m = np.asarray(m, dtype=float)
-    flat = m.reshape(-1, 3, 3)
+    mats = np.asarray(m, dtype=float)
+    flat = mats.reshape(-1, 3, 3)
     out = np.empty((flat.shape[0], 4))
     for i, r in enumerate(flat):
         t = np.trace(r)
@@ -75,7 +74,7 @@ def mat_to_quat(m: ArrayLike) -> FloatArray:
         else:
             s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
             out[i] = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
-    return quat_normalize(out).reshape(m.shape[:-2] + (4,))
+    return quat_normalize(out).reshape(mats.shape[:-2] + (4,))
 
 
 def quat_rotate(q: ArrayLike, v: ArrayLike) -> FloatArray:
@@ -84,9 +83,9 @@ def quat_rotate(q: ArrayLike, v: ArrayLike) -> FloatArray:
 
 
 def axis_angle_quat(axis: ArrayLike, angle: float) -> FloatArray:
-    axis = np.asarray(axis, dtype=float)
-    axis = axis / np.linalg.norm(axis)
-    return np.concatenate([[np.cos(angle / 2.0)], np.sin(angle / 2.0) * axis])
+    u = np.asarray(axis, dtype=float)
+    u = u / np.linalg.norm(u)
+    return np.concatenate([[np.cos(angle / 2.0)], np.sin(angle / 2.0) * u])
 
 
 def wxyz_to_xyzw(q: ArrayLike) -> FloatArray:
@@ -120,13 +119,13 @@ class Pose:
 
     @staticmethod
     def from_matrix(t: ArrayLike) -> Pose:
-        t = np.asarray(t, dtype=float)
-        return Pose.from_arrays(t[:3, 3], mat_to_quat(t[:3, :3]))
+        m = np.asarray(t, dtype=float)
+        return Pose.from_arrays(m[:3, 3], mat_to_quat(m[:3, :3]))
 
     @staticmethod
     def from_array7(a: ArrayLike) -> Pose:
-        a = np.asarray(a, dtype=float).reshape(7)
-        return Pose.from_arrays(a[:3], a[3:])
+        v = np.asarray(a, dtype=float).reshape(7)
+        return Pose.from_arrays(v[:3], v[3:])
 
     def as_array7(self) -> FloatArray:
         return np.array([*self.pos, *self.quat])

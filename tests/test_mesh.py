@@ -11,6 +11,7 @@ import trimesh
 
 from conftest import data_path
 from pbss_engine.errors import ConfigError, MeshError
+from pbss_engine.gripper import load_gripper
 from pbss_engine.mesh import DecompositionConfig, decompose, load_mesh, mass_properties
 
 
@@ -104,7 +105,7 @@ def test_prepare_egad_mesh(tmp_path: Path) -> None:
     info = json.loads(r1.stdout)
     assert 1 <= info["hulls"] <= 150
     assert info["mass_kg"] > 0 and Path(info["scene_xml"]).is_file() and not info["cached"]
-    obj = load_mesh(mesh, fit_opening=0.08)
+    obj = load_mesh(mesh, fit_opening=load_gripper("franka_hand").geometry.max_opening)
     dec = decompose(obj, DecompositionConfig(), cache_dir=tmp_path)
     assert dec.cached
     assert abs(dec.volume - obj.mesh.volume) / obj.mesh.volume < 0.10

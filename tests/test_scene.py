@@ -45,7 +45,7 @@ def test_friction_decides_slip(name: str, cache_dir: Path) -> None:
     density = mass / 0.04**3
     for mu, holds in ((0.7, True), (0.05, False)):
         scene = prepare_scene(BOX, g, physics=PhysicsConfig(friction=mu, density=density), cache_dir=cache_dir)
-        assert scene.mass_kg == pytest.approx(mass, rel=1e-6)
+        assert scene.mass_kg == pytest.approx(mass, rel=1e-5)  # MJCF keeps 6 significant digits
         t = TrialRunner(scene, TrialConfig()).run([centred()])[0]
         assert t.fell is (not holds), (mu, t.poses[:, :3])
 
@@ -58,7 +58,7 @@ def test_scene_round_trips_through_xml(cache_dir: Path) -> None:
     assert cached.cached and cached.xml_path == scene.xml_path
     # the object's frame is the mesh's own frame: hull vertices are where the mesh is
     ids = scene.ids
-    assert scene.model.body_mass[ids.object_body] == pytest.approx(0.04**3 * 400.0, rel=1e-6)  # PLA default
+    assert scene.model.body_mass[ids.object_body] == pytest.approx(0.04**3 * 400.0, rel=1e-5)  # PLA default
 
 
 def test_grip_does_not_sink_into_the_object(cache_dir: Path) -> None:
