@@ -291,6 +291,12 @@ def run_pipeline(
         pick = np.sort(np.random.default_rng(cfg.seed + 1).choice(len(candidates), cfg.max_candidates, replace=False))
         candidates = [candidates[i] for i in pick]
     timings["sampling"] = time.perf_counter() - t0
+    if not candidates:
+        raise InputError(
+            f"the sampler found no viable grasp for '{obj.path}' with {gripper.name} "
+            f"(object extents {', '.join(f'{e * 1000:.1f}' for e in obj.extents)} mm, opening "
+            f"{gripper.geometry.max_opening * 1000:.1f} mm): raise --samples, check --scale, or try --fit"
+        )
 
     t0 = time.perf_counter()
     scene = prepare_scene(obj, gripper, physics=cfg.physics, decomposition=cfg.decomposition, cache_dir=cache_dir)

@@ -18,7 +18,9 @@ FORMAT_VERSION = 1
 def _ragged(parts: Sequence[np.ndarray], width: int, dtype: type) -> tuple[np.ndarray, np.ndarray]:
     offsets = np.zeros(len(parts) + 1, np.int64)
     offsets[1:] = np.cumsum([len(p) for p in parts])
-    flat: np.ndarray = np.concatenate(parts).astype(dtype) if parts else np.zeros((0, width), dtype)
+    if not parts:
+        return np.zeros((0, width) if width else 0, dtype), offsets
+    flat: np.ndarray = np.concatenate(parts).astype(dtype)
     return flat.reshape(-1, width) if width else flat, offsets
 
 
