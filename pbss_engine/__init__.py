@@ -14,11 +14,18 @@ from pbss_engine.export import Grasp, GraspSet, read_grasps_xml, write_grasps_xm
 from pbss_engine.gripper import Gripper, HandGeometry, gripper_names, load_gripper
 from pbss_engine.mesh import MATERIALS, DecompositionConfig, ObjectMesh, decompose, load_mesh
 from pbss_engine.metric import MetricConfig, Outcome, Score, score_poses
-from pbss_engine.pipeline import CandidateResult, RunObserver, load_run, rescore_run, run_pipeline, score_candidates
+from pbss_engine.pipeline import (
+    CandidateResult,
+    RunObserver,
+    load_run,
+    rescore_run,
+    run_pipeline,
+    score_candidates,
+)
 from pbss_engine.sampling import Candidate, SamplerConfig, load_candidates, sample_candidates, save_candidates
 from pbss_engine.scene import PhysicsConfig, Scene, load_scene, prepare_scene
-from pbss_engine.trial import GRAVITY_SETS, TrialConfig, TrialRunner, Trajectory
 from pbss_engine.transforms import Pose
+from pbss_engine.trial import GRAVITY_SETS, Trajectory, TrialConfig, TrialRunner
 
 __all__ = [
     "GRAVITY_SETS",
