@@ -1,10 +1,14 @@
 """Candidate sampler throughput on one core, EGAD objects, GPD's point density (3 mm voxels).
 
     python benchmarks/bench_sampling.py [--gripper franka_hand] [--objects A0 B2 D4 G2] [--repeats 3]
+                                        [--baseline 88e3df3 | --baseline none]
 
 Prints, per object: cloud points, samples, viable candidates (outer/inner), seconds (best of
 --repeats), candidates per second, mean off-centring after centring and of GPD's middle placement
-[mm], and the ratio to GPD's C++ candidate generator measured on this machine (~4,800/s, 3 mm voxels).
+[mm], the ratio to GPD's C++ candidate generator measured on this machine (~4,800/s, 3 mm voxels)
+and to the goal (20,000/s). With --baseline, the same table for ``pbss_engine/sampling.py`` as it was
+at that git revision (the first vectorised sampler by default), timed interleaved with the current
+one in the same run, and the speed-up between them.
 """
 
 from __future__ import annotations
@@ -16,26 +20,54 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
 
 import argparse  # noqa: E402
 import logging  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+import types  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from pbss_engine import sampling  # noqa: E402
 from pbss_engine.gripper import load_gripper  # noqa: E402
 from pbss_engine.mesh import load_mesh  # noqa: E402
-from pbss_engine.sampling import SamplerConfig, search_candidates  # noqa: E402
 
-EGAD = (Path(__file__).resolve().parents[1] / "../shared/data/egad_eval").resolve()
+ROOT = Path(__file__).resolve().parents[1]
+EGAD = (ROOT / "../shared/data/egad_eval").resolve()
 GPD_PER_S = 4800.0  # GPD's C++ candidate generator on one core here, 3 mm voxels
+GOAL_PER_S = 20000.0  # the issue's goal: 4x GPD
+
+
+def reference_module(rev: str) -> types.ModuleType:
+    """pbss_engine/sampling.py as it was at git revision `rev`, as a module of its own."""
+    src = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{rev}:pbss_engine/sampling.py"],
+        check=True, capture_output=True, text=True,
+    ).stdout
+    mod = types.ModuleType(f"sampling_at_{rev}")
+    mod.__dict__["__name__"] = mod.__name__
+    sys.modules[mod.__name__] = mod  # dataclasses look their module up
+    exec(compile(src, f"{rev}:pbss_engine/sampling.py", "exec"), mod.__dict__)
+    return mod
+
+
+def row(name: str, res: Any, best: float) -> str:
+    n = len(res.candidates)
+    rate = n / best
+    off = 1000 * float(np.mean(res.off_centre)) if n else float("nan")
+    gpd = 1000 * float(np.mean(res.gpd_off_centre)) if n else float("nan")
+    return (f"{name:<10}{res.num_points:>7}{res.num_samples:>8}{res.count('outer'):>7}{res.count('inner'):>7}"
+            f"{best:>9.3f}{rate:>9.0f}{off:>8.2f}{gpd:>9.2f}{rate / GPD_PER_S:>8.2f}x{rate / GOAL_PER_S:>7.2f}x")
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--gripper", default="franka_hand")
     ap.add_argument("--objects", nargs="+", default=["A0", "B2", "D4", "G2"])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--grasp-mode", default="both", choices=["outer", "inner", "both"])
+    ap.add_argument("--baseline", default="88e3df3", help="git revision of the reference sampler, or 'none'")
     args = ap.parse_args()
     logging.disable(logging.WARNING)
     if hasattr(os, "sched_setaffinity"):
@@ -43,37 +75,50 @@ def main() -> int:
     if not EGAD.is_dir():
         print(f"EGAD evaluation set not found at {EGAD}")
         return 1
+    impls: dict[str, Any] = {"current": sampling}
+    if args.baseline != "none":
+        try:
+            impls[args.baseline] = reference_module(args.baseline)
+        except (OSError, subprocess.CalledProcessError) as e:
+            print(f"reference sampler at '{args.baseline}' unavailable ({e}); timing the current one only")
     grip = load_gripper(args.gripper)
     hand = grip.geometry
-    cfg = SamplerConfig(grasp_mode=args.grasp_mode)
+    cfgs = {k: m.SamplerConfig(grasp_mode=args.grasp_mode) for k, m in impls.items()}
+    cfg = cfgs["current"]
     print(f"gripper {grip.name}, voxel {cfg.voxel * 1000:.0f} mm, {cfg.num_samples} samples x "
-          f"{cfg.num_orientations} orientations, mode {cfg.grasp_mode}, one core")
-    head = (f"{'object':<7}{'points':>7}{'samples':>8}{'outer':>7}{'inner':>7}{'seconds':>9}{'cand/s':>9}"
-            f"{'off mm':>8}{'GPD off':>9}{'vs GPD':>8}")
-    print(head)
-    print("-" * len(head))
-    tot_n = 0
-    tot_t = 0.0
+          f"{cfg.num_orientations} orientations, mode {cfg.grasp_mode}, one core, best of {args.repeats}")
+    head = (f"{'object':<10}{'points':>7}{'samples':>8}{'outer':>7}{'inner':>7}{'seconds':>9}{'cand/s':>9}"
+            f"{'off mm':>8}{'GPD off':>9}{'vs GPD':>9}{'vs goal':>8}")
+    tot_n = dict.fromkeys(impls, 0)
+    tot_t = dict.fromkeys(impls, 0.0)
+    lines: dict[str, list[str]] = {k: [] for k in impls}
     for name in args.objects:
         obj = load_mesh(EGAD / f"{name}.obj", fit_opening=hand.max_opening)
-        best = float("inf")
-        res = None
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            res = search_candidates(obj.mesh, hand, cfg)
-            best = min(best, time.perf_counter() - t0)
-        assert res is not None
-        n = len(res.candidates)
-        tot_n += n
-        tot_t += best
-        rate = n / best
-        off = 1000 * float(np.mean(res.off_centre)) if n else float("nan")
-        gpd = 1000 * float(np.mean(res.gpd_off_centre)) if n else float("nan")
-        print(f"{name:<7}{res.num_points:>7}{res.num_samples:>8}{res.count('outer'):>7}{res.count('inner'):>7}"
-              f"{best:>9.3f}{rate:>9.0f}{off:>8.2f}{gpd:>9.2f}{rate / GPD_PER_S:>7.2f}x")
-    print("-" * len(head))
-    rate = tot_n / tot_t
-    print(f"{'all':<7}{'':>7}{'':>8}{tot_n:>14}{tot_t:>9.3f}{rate:>9.0f}{'':>17}{rate / GPD_PER_S:>7.2f}x")
+        best = dict.fromkeys(impls, float("inf"))
+        res: dict[str, Any] = {}
+        for _ in range(args.repeats):  # interleaved, so both see the same machine load
+            for k, m in impls.items():
+                t0 = time.perf_counter()
+                res[k] = m.search_candidates(obj.mesh, hand, cfgs[k])
+                best[k] = min(best[k], time.perf_counter() - t0)
+        for k in impls:
+            tot_n[k] += len(res[k].candidates)
+            tot_t[k] += best[k]
+            lines[k].append(row(name, res[k], best[k]))
+    for k in impls:
+        print(f"\n{k}" + (" (reference)" if k != "current" else ""))
+        print(head)
+        print("-" * len(head))
+        print("\n".join(lines[k]))
+        print("-" * len(head))
+        rate = tot_n[k] / tot_t[k]
+        print(f"{'all':<10}{'':>7}{'':>8}{tot_n[k]:>14}{tot_t[k]:>9.3f}{rate:>9.0f}{'':>17}"
+              f"{rate / GPD_PER_S:>8.2f}x{rate / GOAL_PER_S:>7.2f}x")
+    for k in impls:
+        if k != "current":
+            rc, rr = tot_n["current"] / tot_t["current"], tot_n[k] / tot_t[k]
+            print(f"\ncurrent vs {k}: {rc / rr:.2f}x candidates/s, {tot_t[k] / tot_t['current']:.2f}x less time, "
+                  f"{tot_n['current']} vs {tot_n[k]} candidates")
     return 0
 
 

@@ -23,7 +23,6 @@ uses its inverse, ``object_in_gripper``. Quaternions are wxyz.
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
 import os
 from dataclasses import asdict, dataclass, fields
@@ -261,7 +260,7 @@ class _Found:
     """Viable grasps of one mode, as arrays: group, contact axis, centre y, depth, width."""
 
     group: I64
-    axis: F64  # (n, 3) antipodal axis of the contacts in the sample's basis
+    axis: F64  # (n, 3) antipodal axis of the contacts, object frame
     centre: F64
     depth: F64
     width: F64
@@ -282,89 +281,110 @@ def _rotations(mode: GraspMode, k: int) -> F64:
     return np.stack([np.stack([-s, c, z], -1), np.stack([z, z, z + 1.0], -1), np.stack([c, s, z], -1)], 1)
 
 
-def _hand_points(base: F32, nbase: F32, owner: I64, geo: _ModeGeometry, rot: F64) -> _Points:
-    """The points each (sample, orientation) group's hand can touch, in that group's hand frame.
-
-    The coordinate that the orientation leaves unchanged (outer: x along the curvature axis; inner:
-    y along the normal) is cropped first, so the k-fold expansion only touches reachable points.
-    """
-    k = rot.shape[0]
-    a, b, e = base[:, 0], base[:, 1], base[:, 2]
-    r = rot.astype(np.float32)
-    d_hi = geo.depth_range[1]
-    z_palm = geo.palm_z - d_hi - 2.0 * _BIN  # nothing lower can touch the palm
-    if geo.mode == "outer":
-        ax = np.abs(a)
-        f_idx = np.flatnonzero(ax <= geo.half_x)
-        q_idx = np.flatnonzero((ax > geo.half_x) & (ax <= geo.palm_half[0]))
-    else:
-        lo = float(geo.placements.min()) + geo.finger_bands[0][0] - _BIN
-        hi = float(geo.placements.max()) + geo.finger_bands[0][1] + _BIN
-        f_idx = np.flatnonzero((e >= lo) & (e <= hi))
-        q_idx = np.flatnonzero(np.hypot(a, b) >= z_palm)
-    kk = np.arange(k)[:, None]
-
-    def expand(ix: I64) -> tuple[F32, F32, F32]:
-        ai, bi, ei = a[ix][None, :], b[ix][None, :], e[ix][None, :]
-        xyz = [r[:, i, 0:1] * ai + r[:, i, 1:2] * bi + r[:, i, 2:3] * ei for i in range(3)]
-        return xyz[0], xyz[1], xyz[2]
-
-    fx, fy, fz = expand(f_idx)
-    fgrp = owner[f_idx][None, :] * k + kk
-    if geo.mode == "inner":  # the cropped coordinate was y; crop x now
-        m = np.abs(fx) <= geo.half_x
-        fy, fz, fgrp = fy[m], fz[m], fgrp[m]
-        f_pt = np.broadcast_to(f_idx[None, :], m.shape)[m]
-    else:
-        fy, fz, fgrp = fy.ravel(), fz.ravel(), fgrp.ravel()
-        f_pt = np.broadcast_to(f_idx[None, :], (k, len(f_idx))).ravel()
-    qx, qy, qz = expand(q_idx)
-    qm = (qz >= z_palm) & (np.abs(qx) <= geo.palm_half[0])
-    qgrp = (owner[q_idx][None, :] * k + kk)[qm]
-    return _Points(
-        y=fy, z=fz, grp=fgrp, pt=f_pt, palm_y=qy[qm], palm_z=qz[qm], palm_grp=qgrp, nbase=nbase
-    )
-
-
-def _group_points(
-    base: F32, nbase: F32, *, starts: I64, counts: I64, group_sample: I64, group_rot: F64, geo: _ModeGeometry
-) -> _Points:
-    """Like :func:`_hand_points` for arbitrary groups: group g = every point of sample
-    group_sample[g], seen through its own rotation group_rot[g] (rows: hand x, y, z in the basis)."""
-    cnt = counts[group_sample]
-    grp = np.repeat(np.arange(len(group_sample)), cnt)
-    first = np.repeat(starts[group_sample] - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
-    row = first + np.arange(int(cnt.sum()))
-    r = group_rot.astype(np.float32)
-    a, b, e = base[row, 0], base[row, 1], base[row, 2]
-    x, y, z = (r[:, i, 0][grp] * a + r[:, i, 1][grp] * b + r[:, i, 2][grp] * e for i in range(3))
-    ax = np.abs(x)
-    f = ax <= geo.half_x
-    z_palm = geo.palm_z - geo.depth_range[1] - 2.0 * _BIN
-    q = ~f & (ax <= geo.palm_half[0]) & (z >= z_palm)
-    return _Points(
-        y=y[f], z=z[f], grp=grp[f], pt=row[f], palm_y=y[q], palm_z=z[q], palm_grp=grp[q], nbase=nbase
-    )
-
-
 @dataclass(frozen=True)
 class _Points:
-    y: F32  # finger-slab points: y, z in the group's frame, group id, row in base
+    """What the hands of a set of groups can touch, each point in its group's hand frame (origin at
+    the sample point): finger-slab points (|x| within the fingers) and palm-only points."""
+
+    y: F32
     z: F32
     grp: I64
-    pt: I64
+    pt: I64  # index into the cloud
     palm_y: F32  # points outside the finger slab that can only touch the palm
     palm_z: F32
     palm_grp: I64
-    nbase: F32  # (m, 3) point normals in each sample's basis
 
 
-def _search(pts: _Points, groups: int, group_rot: F64, geo: _ModeGeometry, cfg: SamplerConfig) -> _Found:
-    """Search one mode over groups (a sample seen through a hand rotation each).
+def _z_floors(geo: _ModeGeometry) -> tuple[float, float]:
+    """Lowest hand-frame z (origin at the sample) at which a point can still matter: to the fingers
+    (below the deepest fingertips nothing collides or is grasped) and to the palm."""
+    d_hi = geo.depth_range[1]
+    return geo.tip_z - d_hi - 2.0 * _BIN, geo.palm_z - d_hi - 2.0 * _BIN
 
-    pts: the points of every group in its hand frame; group_rot: (groups, 3, 3) each group's hand
-    axes (rows x, y, z) in its sample's (curvature, tangent, normal) basis.
-    """
+
+def _outer_points(loc: F32, geo: _ModeGeometry, rot: F64) -> _Points:
+    """Points of every (sample, rotation about the curvature axis) group; loc: (s, 3, n) the cloud in
+    each sample's basis. The curvature coordinate is the hand's x for every rotation, so the crop to
+    the finger slab and the palm happens once per sample; only (y, z) are rotated, per orientation."""
+    assert np.all(rot[:, 1:, 0] == 0.0) and np.all(rot[:, 0, 0] == 1.0)
+    k = len(rot)
+    z_fin, z_palm = _z_floors(geo)
+    r = rot.astype(np.float32)
+    ax = np.abs(loc[:, 0])
+    fm = ax <= geo.half_x
+    fs, fp = np.nonzero(fm)
+    b, e = loc[fs, 1, fp], loc[fs, 2, fp]
+    z = r[:, 2, 1, None] * b + r[:, 2, 2, None] * e  # (k, f)
+    kk, ii = np.nonzero(z >= z_fin)
+    y = r[kk, 1, 1] * b[ii] + r[kk, 1, 2] * e[ii]
+    qs, qp = np.nonzero((ax <= geo.palm_half[0]) & ~fm)
+    qb, qe = loc[qs, 1, qp], loc[qs, 2, qp]
+    qz = r[:, 2, 1, None] * qb + r[:, 2, 2, None] * qe
+    qk, qi = np.nonzero(qz >= z_palm)
+    return _Points(
+        y=y, z=z[kk, ii], grp=fs[ii] * k + kk, pt=fp[ii],
+        palm_y=r[qk, 1, 1] * qb[qi] + r[qk, 1, 2] * qe[qi], palm_z=qz[qk, qi], palm_grp=qs[qi] * k + qk,
+    )
+
+
+def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Points:
+    """Points of arbitrary groups: group g is the hand with axes[g] (rows X, Y, Z, object frame) at
+    origin[g]. p1: (4, n) the cloud in homogeneous coordinates. One matrix product per chunk."""
+    z_fin, z_palm = _z_floors(geo)
+    n = p1.shape[1]
+    step = max(1, _CHUNK_PAIRS // max(n, 1))
+    out: list[tuple[Any, ...]] = []
+    for g0 in range(0, len(axes), step):
+        a = axes[g0 : g0 + step]
+        w = np.concatenate([a, -np.einsum("gij,gj->gi", a, origin[g0 : g0 + step])[..., None]], axis=2)
+        c = (w.astype(np.float32).reshape(-1, 4) @ p1).reshape(len(a), 3, n)
+        x, y, z = c[:, 0], c[:, 1], c[:, 2]
+        ax = np.abs(x)
+        fm = ax <= geo.half_x
+        qm = (ax <= geo.palm_half[0]) & (z >= z_palm) & ~fm
+        fm &= z >= z_fin
+        fg, fp = np.nonzero(fm)
+        qg, qp = np.nonzero(qm)
+        out.append((y[fg, fp], z[fg, fp], fg + g0, fp, y[qg, qp], z[qg, qp], qg + g0))
+    if not out:
+        e32, ei = np.zeros(0, np.float32), np.zeros(0, np.int64)
+        return _Points(e32, e32, ei, ei, e32, e32, ei)
+    cols = [np.concatenate(col) for col in zip(*out, strict=True)]
+    return _Points(*cols)
+
+
+class _Windows:
+    """max over any window [b0, b1] of L to 2L bins of each row of a (g, nb), in O(1) per query:
+    m[:, i] = max(a[:, i : i + L]) by van Herk / Gil-Werman, and a window is two such spans."""
+
+    def __init__(self, a: NDArray[np.float32], length: int) -> None:
+        g, nb = a.shape
+        n_blk = -(-(nb + length) // length)
+        pad = np.full((g, n_blk * length), -np.inf, np.float32)
+        pad[:, :nb] = a
+        blk = pad.reshape(g, n_blk, length)
+        pre = np.maximum.accumulate(blk, axis=2).reshape(g, n_blk * length)
+        suf = np.maximum.accumulate(blk[:, :, ::-1], axis=2)[:, :, ::-1].reshape(g, n_blk * length)
+        self.a, self.length = a, length
+        self.m = np.maximum(suf[:, :nb], pre[:, length - 1 : length - 1 + nb])
+
+    def max(self, rows: I64, b0: Any, b1: Any) -> F64:
+        nb = self.a.shape[1]
+        b0 = np.clip(np.broadcast_to(b0, rows.shape), 0, nb - 1)
+        b1 = np.clip(np.broadcast_to(b1, rows.shape), 0, nb - 1)
+        span = b1 - b0 + 1
+        fast = (span >= self.length) & (span <= 2 * self.length)
+        out = np.maximum(self.m[rows, b0], self.m[rows, np.maximum(b1 - self.length + 1, 0)]).astype(float)
+        if not np.all(fast):  # windows shorter than L (clipped at the ends): gather them
+            slow = np.flatnonzero(~fast)
+            out[slow] = _window_max(self.a, rows[slow], b0[slow], b1[slow])
+        return np.asarray(out)
+
+
+def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerConfig) -> _Found:
+    """Search one mode over groups: axes (groups, 3, 3) each hand's rows X, Y, Z in the object
+    frame; pts their points in the hand frames, origin at the group's sample point."""
+    groups = len(axes)
     d_lo, d_hi = geo.depth_range
 
     reach = float(np.abs(geo.placements).max()) + max(
@@ -376,12 +396,18 @@ def _search(pts: _Points, groups: int, group_rot: F64, geo: _ModeGeometry, cfg: 
     def cells(y: F32, grp: I64) -> I64:
         return np.asarray(grp * nb + np.clip(((y - y0) * (1.0 / _BIN)).astype(np.int64), 0, nb - 1))
 
-    fcell = cells(pts.y, pts.grp)
     zf = np.full(groups * nb, -np.inf, np.float32)
-    np.maximum.at(zf, fcell, pts.z)
+    np.maximum.at(zf, cells(pts.y, pts.grp), pts.z)
     zp = zf.copy()
     np.maximum.at(zp, cells(pts.palm_y, pts.palm_grp), pts.palm_z)
     zf2, zp2 = zf.reshape(groups, nb), zp.reshape(groups, nb)
+
+    def span(lo: float, hi: float) -> int:
+        return max(1, int(np.floor((hi - lo) / _BIN)))  # ≤ the bins any such window covers
+
+    fingers = [(lo, hi, _Windows(zf2, span(lo, hi))) for lo, hi in geo.finger_bands]
+    ph = geo.palm_half[1]
+    palm = _Windows(zp2, span(-ph, ph))
 
     def bin_of(v: F64 | float) -> Any:
         return np.floor((np.asarray(v) - y0) / _BIN).astype(np.int64)
@@ -389,9 +415,9 @@ def _search(pts: _Points, groups: int, group_rot: F64, geo: _ModeGeometry, cfg: 
     def free_depth(centre: F64, rows: I64) -> F64:
         """Deepest origin depth at which the hand centred at `centre` (per row) stays free."""
         top = np.full(len(rows), -np.inf)
-        for lo, hi in geo.finger_bands:
-            top = np.maximum(top, _window_max(zf2, rows, bin_of(centre + lo), bin_of(centre + hi)))
-        top_p = _window_max(zp2, rows, bin_of(centre - geo.palm_half[1]), bin_of(centre + geo.palm_half[1]))
+        for lo, hi, win in fingers:
+            top = np.maximum(top, win.max(rows, bin_of(centre + lo), bin_of(centre + hi)))
+        top_p = palm.max(rows, bin_of(centre - ph), bin_of(centre + ph))
         return np.asarray(np.minimum(geo.tip_z - top, geo.palm_z - top_p))
 
     rows_all = np.arange(groups)
@@ -407,22 +433,28 @@ def _search(pts: _Points, groups: int, group_rot: F64, geo: _ModeGeometry, cfg: 
     c0 = pl[choice[ok]]
     d = np.minimum(deep[rows, choice[ok]] - 1e-6, d_hi)
 
-    # the points of each viable group, relative to the sample, lateral-shifted into its chosen hand
+    # the points each viable group's pads can meet at any depth in [d_lo, d], lateral-shifted into
+    # its chosen hand; the last entry of c0e / de is a sentinel for the groups not viable
     n = len(rows)
-    sel = np.full(groups, -1, dtype=np.int64)
+    sel = np.full(groups, n, dtype=np.int64)
     sel[rows] = np.arange(n)
-    j_all = sel[pts.grp]
-    m = j_all >= 0
-    j_all = j_all[m]
-    y_all = pts.y[m].astype(np.float64) - c0[j_all]
-    z_all = pts.z[m].astype(np.float64)
-    ctx: dict[str, Any] = {
-        "pt": pts.pt[m], "n": n, "ymat": group_rot[rows, 1], "nbase": pts.nbase, "geo": geo, "cfg": cfg
-    }
+    j = sel[pts.grp]
+    c0e = np.append(c0, np.inf).astype(np.float32)
+    de = np.append(d, -np.inf).astype(np.float32)
+    if geo.mode == "outer":
+        half = geo.finger_bands[0][0]  # inner face of the left finger, clearance included
+        yr = pts.y - c0e[j]
+        m = (np.abs(yr) < half) & (pts.z + de[j] >= geo.tip_z) & (pts.z <= geo.palm_z - d_lo)
+    else:
+        yr = pts.y - c0e[j]
+        zd = pts.z + de[j]
+        m = (zd >= geo.pad_band[0]) & (zd <= geo.pad_band[1]) & (j < n)
+    j, yy, z0, pt = j[m], yr[m].astype(float), pts.z[m].astype(float), pts.pt[m]
+    ctx: dict[str, Any] = {"n": n, "ymat": axes[rows, 1], "ny_of": nrm[pt], "geo": geo, "cfg": cfg}
     if geo.mode == "outer":  # move the pads along Z onto the first contacts, within the free range
-        _, _, good, _, zc = _contacts(j_all, y_all, z_all + d[j_all], **ctx)
+        _, _, good, _, zc = _contacts(j, yy, z0 + d[j], **ctx)
         d = np.clip(d - np.where(good, zc, 0.0), d_lo, d)
-    lo, hi, good, axis, _ = _contacts(j_all, y_all, z_all + d[j_all], **ctx)
+    lo, hi, good, axis, _ = _contacts(j, yy, z0 + d[j], **ctx)
     lo, hi = lo[good], hi[good]
     rows, c0, d, axis = rows[good], c0[good], d[good], axis[good]
     width = hi - lo
@@ -448,17 +480,16 @@ def _search(pts: _Points, groups: int, group_rot: F64, geo: _ModeGeometry, cfg: 
 
 
 def _contacts(
-    j: I64, yy: F64, zz: F64, *,
-    pt: I64, n: int, ymat: F64, nbase: F32, geo: _ModeGeometry, cfg: SamplerConfig,
+    j: I64, yy: F64, zz: F64, *, n: int, ymat: F64, ny_of: F32, geo: _ModeGeometry, cfg: SamplerConfig,
 ) -> tuple[F64, F64, NDArray[np.bool_], F64, F64]:
     """What the pads meet, per group: (lo, hi) extremes along Y, the antipodal test, the contacts'
-    axis (basis coords) and mean z. j: group row of each point; yy, zz: its g_ref y, z."""
+    axis (object frame) and mean z. j: group row of each point; yy, zz: its g_ref y, z; ny_of: its
+    normal (object frame)."""
     if geo.mode == "outer":
-        half = geo.finger_bands[0][0]  # inner face of the left finger, clearance included
-        inside = (np.abs(yy) < half) & (zz >= geo.tip_z) & (zz <= geo.palm_z)
+        inside = (zz >= geo.tip_z) & (zz <= geo.palm_z)
     else:
         inside = (zz >= geo.pad_band[0]) & (zz <= geo.pad_band[1])
-    j, yy, zz, pt = j[inside], yy[inside], zz[inside], pt[inside]
+    j, yy, zz, nrm = j[inside], yy[inside], zz[inside], ny_of[inside]
     if geo.mode == "outer":
         lo, hi = np.full(n, np.inf), np.full(n, -np.inf)
         np.minimum.at(lo, j, yy)
@@ -472,20 +503,19 @@ def _contacts(
         good = np.isfinite(lo) & np.isfinite(hi)
     # antipodal: on each side the points the pads touch first (within contact_tol of the extreme)
     # mostly lie within contact_cone_deg of ±Y, and the mean normal of those within antipodal_deg
-    nrm = nbase[pt]
-    ny = np.einsum("ni,ni->n", nrm, ymat[j].astype(np.float32))
     sign = 1.0 if geo.mode == "outer" else -1.0
     cos_a = np.cos(np.deg2rad(cfg.antipodal_deg))
     cos_c = np.cos(np.deg2rad(cfg.contact_cone_deg))
     axis = np.zeros((n, 3))
     zsum, zcnt = np.zeros(n), np.zeros(n)
     for side, edge in ((1.0, hi), (-1.0, lo)):
-        at = np.abs(yy - edge[j]) <= cfg.contact_tol
-        ja = j[at]
-        facing = sign * side * ny[at] >= cos_c
+        at = np.flatnonzero(np.abs(yy - edge[j]) <= cfg.contact_tol)
+        ja, nf = j[at], nrm[at].astype(float)
+        ny = np.einsum("ni,ni->n", nf, ymat[ja])
+        facing = sign * side * ny >= cos_c
         cnt = np.bincount(ja, minlength=n)
         good &= 2 * np.bincount(ja, facing, minlength=n) >= cnt
-        jf, nf = ja[facing], nrm[at][facing]
+        jf, nf = ja[facing], nf[facing]
         mean = np.stack([np.bincount(jf, nf[:, i], minlength=n) for i in range(3)], axis=1).astype(float)
         mean *= sign * side / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
         good &= np.einsum("ni,ni->n", mean, ymat) >= cos_a
@@ -500,13 +530,30 @@ def _window_max(a: NDArray[np.float32], rows: I64, b0: Any, b1: Any) -> F64:
     nb = a.shape[1]
     b0 = np.clip(np.broadcast_to(b0, rows.shape), 0, nb - 1)
     b1 = np.clip(np.broadcast_to(b1, rows.shape), 0, nb - 1)
-    if b0.size and np.all(b0 == b0.flat[0]) and np.all(b1 == b1.flat[0]):
-        return np.asarray(a[rows, int(b0.flat[0]) : int(b1.flat[0]) + 1].max(axis=1, initial=-np.inf), float)
     width = int((b1 - b0).max()) + 1 if b0.size else 1
     idx = b0[:, None] + np.arange(width)[None, :]
     vals = a[rows[:, None], np.minimum(idx, nb - 1)]
     vals = np.where(idx <= b1[:, None], vals, -np.inf)
     return np.asarray(vals.max(axis=1, initial=-np.inf), float)
+
+
+def _inner_gate(loc: F32, geo: _ModeGeometry) -> NDArray[np.bool_]:
+    """Per sample (loc: (s, 3, n) the cloud in each sample's basis): can an inner grasp exist at all?
+
+    Exact necessary condition, so skipping the others changes no result. For every inner
+    orientation the hand's y is the normal, and the walls are points within the finger slab and pad
+    band, i.e. within the cylinder a² + b² ≤ R² about the normal. The sample itself is such a point
+    on the near side (y = 0), so the far wall needs 2·(closed half-width) < e ≤ last placement + stroke.
+    """
+    s = loc.shape[0]
+    if not geo.pad_band[0] <= 0.0 <= geo.pad_band[1]:
+        return np.ones(s, bool)  # the sample is not a wall point: no cheap bound, search them all
+    zmax = max(abs(geo.pad_band[0]), abs(geo.pad_band[1])) + 1e-4
+    r2 = geo.half_x**2 + zmax**2
+    e_lo = 2.0 * geo.finger_bands[0][1] - 1e-4
+    e_hi = float(geo.placements.max()) + geo.max_width + 1e-4
+    a, b, e = loc[:, 0], loc[:, 1], loc[:, 2]
+    return np.asarray(np.any((e > e_lo) & (e <= e_hi) & (a * a + b * b <= r2), axis=1))
 
 
 @dataclass(frozen=True)
@@ -553,69 +600,50 @@ def search_candidates(
     tangent = np.cross(normal, curv)
     basis = np.stack([curv, tangent, normal], axis=1)  # (s, 3, 3): rows c, t, n
     centres = pts[idx]
+    p1 = np.vstack([pts.T, np.ones(len(pts))]).astype(np.float32)  # (4, n) homogeneous
+    nrm32 = nrm.astype(np.float32)
+    # the cloud in each sample's basis, (s, 3, n) per chunk of samples
+    w_loc = np.concatenate([basis, -np.einsum("sij,sj->si", basis, centres)[..., None]], axis=2)
+    w_loc = w_loc.astype(np.float32)
 
     geos = [_mode_geometry(m, hand, config) for m in config.modes()]
     rots = {g.mode: _rotations(g.mode, config.num_orientations) for g in geos}
-    reach_y = max(float(np.abs(g.placements).max()) + g.palm_half[1] + hand.outer_diameter for g in geos)
-    reach_z = hand.hand_depth + hand.max_opening
-    radius = float(np.sqrt(reach_y**2 + hand.palm_half_extent[0] ** 2 + reach_z**2))
-    if float(np.linalg.norm(np.ptp(pts, axis=0))) <= radius:  # every point is in every neighbourhood
-        counts = np.full(len(idx), len(pts), dtype=np.int64)
-        flat = np.tile(np.arange(len(pts)), len(idx))
-    else:
-        nbrs = tree.query_ball_point(centres, radius)
-        counts = np.fromiter((len(n) for n in nbrs), dtype=np.int64, count=len(nbrs))
-        flat = np.fromiter(itertools.chain.from_iterable(nbrs), dtype=np.int64, count=int(counts.sum()))
-    starts = np.concatenate([[0], np.cumsum(counts)])
-
-    # per mode: (sample row, hand axes in the basis, centre, depth, width, off-centring, GPD's)
+    # per mode: (sample, hand axes in the object frame, centre, depth, width, off-centring, GPD's)
     found: dict[GraspMode, list[tuple[Any, ...]]] = {g.mode: [] for g in geos}
-    s0 = 0
-    while s0 < len(idx):
-        s1 = s0 + 1
-        while s1 < len(idx) and starts[s1 + 1] - starts[s0] <= _CHUNK_PAIRS:
-            s1 += 1
-        sl = flat[starts[s0] : starts[s1]]
-        owner = np.repeat(np.arange(s1 - s0), counts[s0:s1])
-        off = (pts[sl] - centres[s0:s1][owner]).astype(np.float32)
-        bs = basis[s0:s1].astype(np.float32)[owner]
-        nl = nrm[sl].astype(np.float32)
-        base = np.stack([(bs[:, i] * off).sum(axis=1) for i in range(3)], axis=1)
-        nbase = np.stack([(bs[:, i] * nl).sum(axis=1) for i in range(3)], axis=1)
-        local_starts = starts[s0:s1] - starts[s0]
+    step = max(1, _CHUNK_PAIRS // (3 * len(pts)))
+    for s0 in range(0, len(idx), step):
+        smp = np.arange(s0, min(s0 + step, len(idx)))
+        loc = (w_loc[smp].reshape(-1, 4) @ p1).reshape(len(smp), 3, len(pts))
         for g in geos:
             rot = rots[g.mode]
-            k = len(rot)
-            group_rot = np.tile(rot, (s1 - s0, 1, 1))
-            f1 = _search(_hand_points(base, nbase, owner, g, rot), len(group_rot), group_rot, g, config)
+            if g.mode == "outer":
+                gs = np.repeat(smp, len(rot))
+                axes = np.einsum("kij,sjl->skil", rot, basis[smp]).reshape(-1, 3, 3)
+                f1 = _search(_outer_points(loc, g, rot), axes, nrm32, g, config)
+            else:
+                gs = np.repeat(smp[_inner_gate(loc, g)], len(rot))
+                axes = np.einsum("kij,sjl->skil", rot, basis[gs[:: len(rot)]]).reshape(-1, 3, 3)
+                f1 = _search(_group_points(p1, centres[gs], axes, g), axes, nrm32, g, config)
             # pass 2: turn each hand so its closing axis is the contacts' antipodal axis, search again
-            refined = _align_y(group_rot[f1.group], f1.axis)
-            gs = f1.group // k
-            f2 = _search(
-                _group_points(
-                    base, nbase, starts=local_starts, counts=counts[s0:s1], group_sample=gs,
-                    group_rot=refined, geo=g,
-                ),
-                len(refined), refined, g, config,
-            )
+            refined = _align_y(axes[f1.group], f1.axis)
+            gs = gs[f1.group]
+            f2 = _search(_group_points(p1, centres[gs], refined, g), refined, nrm32, g, config)
             found[g.mode].append(
-                (gs[f2.group] + s0, refined[f2.group], f2.centre, f2.depth, f2.width, f2.off_centre,
+                (gs[f2.group], refined[f2.group], f2.centre, f2.depth, f2.width, f2.off_centre,
                  f2.gpd_off_centre)
             )
-        s0 = s1
 
     cands: list[Candidate] = []
     off_c: list[float] = []
     gpd_c: list[float] = []
     for g in geos:
-        smp, hand_rot, centre, depth, width, off_cen, gpd_cen = (
+        smp_f, axes_f, centre, depth, width, off_cen, gpd_cen = (
             np.concatenate(col) for col in zip(*found[g.mode], strict=True)
         )
-        axes = np.einsum("nij,njk->nik", hand_rot, basis[smp])  # rows X, Y, Z in the object frame
-        rot_obj = np.transpose(axes, (0, 2, 1))  # columns: g_ref axes in the object frame
-        origin = centres[smp] + centre[:, None] * axes[:, 1] - depth[:, None] * axes[:, 2]
-        keep = _dedup(origin, axes, config)
-        cands.extend(_make(g.mode, rot_obj[keep], origin[keep], width[keep], centres[smp[keep]]))
+        rot_obj = np.transpose(axes_f, (0, 2, 1))  # columns: g_ref axes in the object frame
+        origin = centres[smp_f] + centre[:, None] * axes_f[:, 1] - depth[:, None] * axes_f[:, 2]
+        keep = _dedup(origin, axes_f, config)
+        cands.extend(_make(g.mode, rot_obj[keep], origin[keep], width[keep], centres[smp_f[keep]]))
         off_c.extend(off_cen[keep].tolist())
         gpd_c.extend(gpd_cen[keep].tolist())
     return SampleResult(tuple(cands), len(pts), len(idx), tuple(off_c), tuple(gpd_c))
