@@ -53,12 +53,29 @@ class RenderConfig:
             raise InputError(f"fps and speed must be positive, got fps {self.fps}, speed {self.speed}")
 
 
+GL_HELP = ("offscreen rendering needs MUJOCO_GL set before mujoco is imported: MUJOCO_GL=egl "
+           "(apt install libegl1 libegl-mesa0 libgl1-mesa-dri) or MUJOCO_GL=osmesa (apt install libosmesa6)")
+
+
+def gl_backend() -> str:
+    """The OpenGL backend mujoco chose when it was imported: ``egl``, ``osmesa``, ``glfw``, … or ``none``."""
+    from mujoco.rendering.classic import gl_context
+
+    cls = getattr(gl_context, "GLContext", None)
+    return "none" if cls is None else str(cls.__module__).rsplit(".", 1)[-1]
+
+
+def offscreen_ready() -> bool:
+    """Whether this process can render without a display (EGL or OSMesa, or GLFW with a display)."""
+    backend = gl_backend()
+    if backend in ("egl", "osmesa", "cgl", "wgl"):
+        return True
+    return backend == "glfw" and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def _check_gl() -> None:
-    if not os.environ.get("MUJOCO_GL"):
-        raise PbssError(
-            "offscreen rendering needs MUJOCO_GL set before Python starts: MUJOCO_GL=egl "
-            "(apt install libegl1 libegl-mesa0 libgl1-mesa-dri) or MUJOCO_GL=osmesa (apt install libosmesa6)"
-        )
+    if not offscreen_ready():
+        raise PbssError(f"{GL_HELP} (this process has mujoco's '{gl_backend()}' backend and no display)")
 
 
 def render_model(scene: Scene, *, zoom: float = 1.0) -> mujoco.MjModel:

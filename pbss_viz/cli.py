@@ -1,0 +1,404 @@
+"""The inspector's commands: ``pbss view``, ``video``, ``thresholds``, ``interactive`` and the
+``pbss run`` options ``--rerun``, ``--rerun-connect``, ``--mcap``, ``--video`` and ``--mode interactive``.
+
+Handlers print; everything they call is library code that does not. Heavy imports (rerun, mujoco,
+meshcat, foxglove) happen inside the handlers, so ``pbss --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+import webbrowser
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from pbss_engine.errors import InputError
+
+# -- shared flags ---------------------------------------------------------------------------------
+
+
+def _add_metric_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("thresholds (default: the run's own)")
+    g.add_argument("--pos-th", type=float, default=None, help="metric.pos_th [m]")
+    g.add_argument("--rot-th", type=float, default=None, help="metric.rot_th")
+    g.add_argument("--threshold", type=float, default=None, help="score threshold for good")
+    g.add_argument("--discovered-threshold", type=float, default=None)
+    g.add_argument("--w-t", type=float, default=None, help="translation weight (rotation weight = 1 - w_t)")
+
+
+def _metric_overridden(args: argparse.Namespace) -> bool:
+    return any(getattr(args, k, None) is not None for k in ("pos_th", "rot_th", "threshold", "discovered_threshold",
+                                                            "w_t"))
+
+
+def _metric(args: argparse.Namespace, run_dir: Path) -> Any:
+    """The run's metric with the command line's overrides (None when there are none)."""
+    if not _metric_overridden(args):
+        return None
+    from pbss_engine.cli import metric_from_args
+    from pbss_engine.pipeline import load_run
+
+    return metric_from_args(args, load_run(run_dir).config.metric)
+
+
+def _add_browser_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--no-browser", action="store_true", help="only print the URL")
+
+
+def _open(url: str, args: argparse.Namespace) -> None:
+    from pbss_viz.view import can_open_browser
+
+    print(url, flush=True)
+    if not getattr(args, "no_browser", False) and can_open_browser():
+        webbrowser.open(url, new=2)
+
+
+def _render_cfg(args: argparse.Namespace) -> Any:
+    from pbss_viz.render import RenderConfig
+
+    return RenderConfig(width=args.width, height=args.height, camera=args.camera, fps=args.fps, speed=args.speed,
+                        overlay=not args.no_overlay)
+
+
+# -- commands -------------------------------------------------------------------------------------
+
+
+def add_commands(sub: Any) -> None:
+    p = sub.add_parser("view", help="replay a run (or an .rrd / .mcap) in rerun's web viewer on 127.0.0.1")
+    p.add_argument("source", type=Path, nargs="?", help="run folder, .rrd or .mcap (omit with --live)")
+    _add_browser_args(p)
+    p.add_argument("--grpc-port", type=int, default=0, help="the viewer's data port (default: a free one)")
+    p.add_argument("--rebuild", action="store_true", help="re-log a run folder's viz/run.rrd even if up to date")
+    p.add_argument("--live", action="store_true",
+                   help="an empty viewer to stream into: pbss run ... --rerun-connect <the printed URL>")
+    p.add_argument("--serve-for", type=float, default=None, metavar="SECONDS",
+                   help="stop after this long (default: until Ctrl-C)")
+    p.set_defaults(handler=cmd_view)
+
+    p = sub.add_parser("video", help="render saved trials to an H.264 clip (or a PNG), colour-coded by outcome")
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--trials", default="all",
+                   help="all, good, failed (bad or fall), discovered, or comma-separated candidate ids / id/gK")
+    p.add_argument("--max-trials", type=int, default=None, help="at most this many of the selected trials")
+    p.add_argument("--out", type=Path, default=None, help="clip path (default: RUN_DIR/viz/<trials>.mp4)")
+    p.add_argument("--grid", type=int, default=None, metavar="COLS", help="a montage of the trials, COLS per row")
+    p.add_argument("--png", type=Path, default=None, help="write one still (a grid when several trials) instead")
+    p.add_argument("--per-trial", type=Path, default=None, metavar="DIR",
+                   help="one clip per trial into DIR (<candidate id>_g<gravity id>.mp4) instead")
+    p.add_argument("--at", type=float, default=None, help="sim time [s] of the still (default: the last state)")
+    p.add_argument("--width", type=int, default=640, help="frame (grid cell) width [px]")
+    p.add_argument("--height", type=int, default=480, help="frame (grid cell) height [px]")
+    p.add_argument("--fps", type=float, default=25.0)
+    p.add_argument("--speed", type=float, default=1.0, help="sim seconds per video second")
+    p.add_argument("--camera", default="front")
+    p.add_argument("--no-overlay", action="store_true", help="border only, no text banner")
+    _add_metric_args(p)
+    p.set_defaults(handler=cmd_video)
+
+    p = sub.add_parser("thresholds", help="sweep pos_th, rot_th and the score threshold: plot and table of label changes")
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--out", type=Path, default=None, help="folder for thresholds.png/.csv (default: RUN_DIR/viz)")
+    p.add_argument("--points", type=int, default=13, help="values per threshold")
+    p.add_argument("--params", default="pos_th,rot_th,threshold", help="which thresholds to sweep")
+    p.add_argument("--relog", action="store_true",
+                   help="with threshold flags: write OUT/rescored.rrd (and .mcap) with the new labels and colours")
+    p.add_argument("--view", action="store_true", help="with --relog: serve the re-labelled run at once")
+    _add_browser_args(p)
+    _add_metric_args(p)
+    p.set_defaults(handler=cmd_thresholds)
+
+    p = sub.add_parser("interactive", help="run a run's candidates live in the browser (pause, step, skip, jump)")
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--candidates", default="all",
+                   help="all, good, failed, discovered (by the run's labels) or comma-separated candidate ids")
+    _add_interactive_args(p)
+    _add_metric_args(p)
+    p.set_defaults(handler=cmd_interactive)
+
+
+def _add_interactive_args(p: argparse.ArgumentParser, *, in_run: bool = False) -> None:
+    g = p.add_argument_group("interactive mode" + (" (--mode interactive)" if in_run else ""))
+    if in_run:
+        g.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: a free one)")
+        g.add_argument("--no-browser", action="store_true", help="only print the URL")
+    else:
+        _add_browser_args(p)
+    g.add_argument("--start-paused", action="store_true")
+    g.add_argument("--speed", type=float, default=1.0, help="multiple of wall-clock time")
+    g.add_argument("--exit-when-done", action="store_true", help="exit after the last candidate (default: wait)")
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from pbss_viz.view import recording_for, serve
+
+    if args.live:
+        source = None
+    elif args.source is None:
+        raise InputError("pbss view needs a run folder, an .rrd or an .mcap (or --live)")
+    else:
+        source = recording_for(args.source, rebuild=args.rebuild)
+    with serve(source, web_port=args.port, grpc_port=args.grpc_port) as server:
+        if source is not None:
+            print(f"serving {source}", flush=True)
+        else:
+            print(f"live viewer: stream into it with  pbss run ... --rerun-connect {server.grpc_url}", flush=True)
+        _open(server.url, args)
+        _wait(args.serve_for, server.proc)
+    return 0
+
+
+def _wait(seconds: float | None, proc: Any = None) -> None:
+    deadline = math.inf if seconds is None else time.monotonic() + seconds
+    try:
+        while time.monotonic() < deadline and (proc is None or proc.poll() is None):
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+
+
+def _gl_subprocess(argv: Sequence[str]) -> int:
+    """Run ``pbss ARGV`` in a fresh interpreter with MUJOCO_GL set from its start.
+
+    mujoco picks its OpenGL backend when first imported; ``pbss`` imports it before this plugin can
+    set MUJOCO_GL, so where that left no offscreen backend the rendering runs in a child process.
+    """
+    import os
+    import subprocess
+
+    env = dict(os.environ)
+    env["MUJOCO_GL"] = env.get("MUJOCO_GL") or "egl"
+    env[_CHILD] = "1"
+    return subprocess.call([sys.executable, "-m", "pbss_viz.cli", *argv], env=env)
+
+
+_CHILD = "PBSS_VIZ_GL_CHILD"
+
+
+def _needs_gl_child() -> bool:
+    import os
+
+    from pbss_viz.render import offscreen_ready
+
+    return not offscreen_ready() and not os.environ.get(_CHILD)
+
+
+def cmd_video(args: argparse.Namespace) -> int:
+    if _needs_gl_child():
+        return _gl_subprocess(sys.argv[1:])
+    from pbss_viz.render import write_clip, write_still
+    from pbss_viz.replay import load_replay, select_trials
+
+    replay = load_replay(args.run_dir, metric=_metric(args, args.run_dir))
+    trials = select_trials(replay.trials, args.trials, limit=args.max_trials)
+    if not trials:
+        raise InputError(f"no {args.trials} trials in {args.run_dir}: choose another --trials")
+    cfg = _render_cfg(args)
+    t0 = time.perf_counter()
+    if args.per_trial is not None:
+        for t in trials:
+            write_clip(replay.scene, [t], args.per_trial / f"{t.candidate.id}_g{t.trajectory.gravity_id}.mp4", cfg=cfg)
+        print(f"{len(trials)} clips in {time.perf_counter() - t0:.1f} s -> {args.per_trial}")
+        return 0
+    if args.png is not None:
+        out = write_still(replay.scene, trials, args.png, cfg=cfg, cols=args.grid, at=args.at)
+        print(f"{len(trials)} trial(s) -> {out}")
+        return 0
+    label = args.trials if args.trials in ("all", "good", "failed", "discovered") else "trials"
+    out = args.out or Path(args.run_dir) / "viz" / f"{label}{'-grid' if args.grid else ''}.mp4"
+    n = write_clip(replay.scene, trials, out, cfg=cfg, cols=args.grid)
+    print(f"{len(trials)} trial(s), {n} frames ({n / cfg.fps:.1f} s) in {time.perf_counter() - t0:.1f} s -> {out}")
+    return 0
+
+
+def cmd_thresholds(args: argparse.Namespace) -> int:
+    from pbss_viz import thresholds as th
+    from pbss_viz.replay import load_replay
+
+    out = args.out or Path(args.run_dir) / "viz"
+    replay = load_replay(args.run_dir)
+    params = [p.strip() for p in args.params.split(",") if p.strip()]
+    for p in params:
+        if p not in th.PARAMS:
+            raise InputError(f"unknown threshold '{p}' in --params: choose from {', '.join(th.PARAMS)}")
+    t0 = time.perf_counter()
+    rows = th.sweep(replay, params=params, points=args.points)
+    csv_path = th.write_table(rows, out / "thresholds.csv")
+    png = th.plot(rows, out / "thresholds.png", title=f"{Path(args.run_dir).name}: {len(replay.results)} candidates, "
+                  f"{len(replay.trials)} trials")
+    print("\n".join(th.format_table(rows)))
+    print(f"swept {len(rows)} settings in {time.perf_counter() - t0:.2f} s -> {png}, {csv_path}")
+    if args.relog:
+        metric = _metric(args, args.run_dir)
+        if metric is None:
+            raise InputError("--relog needs new thresholds: add --pos-th, --rot-th, --threshold or --discovered-threshold")
+        from pbss_viz.mcap_log import write_mcap
+        from pbss_viz.rerun_log import save_rrd
+
+        new = load_replay(args.run_dir, metric=metric)
+        changed = th.changes(replay.results, new.results)
+        rrd = save_rrd(new, out / "rescored.rrd")
+        mcap = write_mcap(new, out / "rescored.mcap")
+        print("changes: " + (", ".join(f"{k} {v}" for k, v in sorted(changed.items())) or "none"))
+        print(f"re-labelled run -> {rrd}, {mcap}  (pbss view {rrd})")
+        if args.view:
+            from pbss_viz.view import serve
+
+            with serve(rrd, web_port=args.port) as server:
+                _open(server.url, args)
+                _wait(None, server.proc)
+    return 0
+
+
+def _select_candidates(replay: Any, spec: str) -> list[Any]:
+    from pbss_viz.replay import select_trials
+
+    trials = select_trials(replay.trials, spec)
+    ids = list(dict.fromkeys(t.candidate.id for t in trials))
+    by_id = {c.id: c for c in replay.candidates}
+    return [by_id[i] for i in ids]
+
+
+def cmd_interactive(args: argparse.Namespace) -> int:
+    from pbss_viz.replay import load_replay
+
+    replay = load_replay(args.run_dir, metric=_metric(args, args.run_dir))
+    cands = _select_candidates(replay, args.candidates)
+    return _interactive(replay.scene, replay.config.trial, replay.metric, cands, args)
+
+
+def _interactive(scene: Any, trial_cfg: Any, metric: Any, candidates: Sequence[Any], args: argparse.Namespace) -> int:
+    from pbss_viz.interactive import start_session
+
+    session, hub = start_session(scene, trial_cfg, metric, candidates, port=args.port,
+                                 start_paused=args.start_paused, speed=args.speed)
+
+    def report(rec: dict[str, Any]) -> None:
+        score = "" if rec["score"] is None else f" {rec['score']:.3f}"
+        print(f"{rec['id']} g{rec['gravity_id']}: {rec['outcome']}{score}", flush=True)
+
+    session.on_trial = report
+    try:
+        print(f"interactive: {len(candidates)} candidates; controls and live view at", flush=True)
+        _open(hub.url, args)
+        session.run(linger=0.0 if args.exit_when_done else math.inf)
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+    finally:
+        hub.close()
+    return 0
+
+
+# -- pbss run ---------------------------------------------------------------------------------------
+
+
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("inspector")
+    g.add_argument("--rerun", type=Path, default=None, metavar="PATH", help="log the run to a rerun .rrd")
+    g.add_argument("--rerun-connect", default=None, metavar="URL",
+                   help="stream the run to a live rerun viewer (e.g. the URL `pbss view --live` prints)")
+    g.add_argument("--mcap", type=Path, default=None, metavar="PATH", help="log the run to MCAP (Foxglove schemas)")
+    g.add_argument("--video", action="store_true", help="render one clip per trial into OUT/videos/ after the run")
+    g.add_argument("--video-trials", default="all", help="which trials --video renders (as `pbss video --trials`)")
+    _add_interactive_args(p, in_run=True)
+
+
+class Fanout:
+    """Several run observers as one."""
+
+    def __init__(self, observers: Sequence[Any]) -> None:
+        self.observers = list(observers)
+
+    def on_start(self, *a: Any) -> None:
+        for o in self.observers:
+            o.on_start(*a)
+
+    def on_trial(self, *a: Any) -> None:
+        for o in self.observers:
+            o.on_trial(*a)
+
+    def on_end(self, *a: Any) -> None:
+        for o in self.observers:
+            o.on_end(*a)
+
+
+class VideoObserver:
+    """``pbss run --video``: after the run, one clip per selected trial, with ``pbss video``'s renderer."""
+
+    def __init__(self, spec: str = "all") -> None:
+        self.spec = spec
+
+    def on_start(self, *a: Any) -> None:
+        return
+
+    def on_trial(self, *a: Any) -> None:
+        return
+
+    def on_end(self, summary: Any) -> None:
+        argv = ["video", str(summary.out), "--trials", self.spec, "--per-trial", str(Path(summary.out) / "videos")]
+        if _needs_gl_child():
+            rc = _gl_subprocess(argv)
+        else:
+            from pbss_engine.cli import build_parser
+
+            args = build_parser([sys.modules[__name__]]).parse_args(argv)
+            rc = cmd_video(args)
+        if rc:
+            raise InputError(f"--video: rendering the clips failed (exit {rc}); see the message above")
+
+
+def make_observer(args: argparse.Namespace, cfg: Any) -> Any:
+    obs: list[Any] = []
+    if getattr(args, "rerun", None):
+        from pbss_viz.rerun_log import RerunObserver
+
+        obs.append(RerunObserver(args.rerun))
+    if getattr(args, "rerun_connect", None):
+        from pbss_viz.rerun_log import RerunObserver
+
+        obs.append(RerunObserver(args.rerun_connect))
+    if getattr(args, "mcap", None):
+        from pbss_viz.mcap_log import McapObserver
+
+        obs.append(McapObserver(args.mcap))
+    if getattr(args, "video", False):
+        from pbss_viz.replay import select_trials  # noqa: F401 - fail early if the viz extra is broken
+
+        obs.append(VideoObserver(args.video_trials))
+    if not obs:
+        return None
+    return obs[0] if len(obs) == 1 else Fanout(obs)
+
+
+def run_interactive(args: argparse.Namespace, cfg: Any) -> int:
+    """``pbss run OBJECT --mode interactive``: sample the object's candidates and run them live."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from pbss_engine.gripper import load_gripper
+    from pbss_engine.pipeline import prepare_object
+    from pbss_engine.sampling import sample_candidates
+    from pbss_engine.scene import prepare_scene
+
+    gripper = load_gripper(cfg.gripper)
+    obj = prepare_object(cfg, gripper)
+    # the same candidates as `pbss run` with this config (pipeline.run_pipeline's sampling)
+    sampler = replace(cfg.sampler, seed=cfg.seed)
+    cands = sample_candidates(obj.mesh, gripper.geometry, sampler, rng=np.random.default_rng(cfg.seed))
+    if cfg.max_candidates and len(cands) > cfg.max_candidates:
+        pick = np.sort(np.random.default_rng(cfg.seed + 1).choice(len(cands), cfg.max_candidates, replace=False))
+        cands = [cands[i] for i in pick]
+    scene = prepare_scene(obj, gripper, physics=cfg.physics, decomposition=cfg.decomposition,
+                          cache_dir=getattr(args, "cache", None))
+    return _interactive(scene, cfg.trial, cfg.metric, cands, args)
+
+
+if __name__ == "__main__":  # the child process of _gl_subprocess: MUJOCO_GL is already in its environment
+    from pbss_engine.cli import main
+
+    sys.exit(main(sys.argv[1:]))
