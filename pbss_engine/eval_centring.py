@@ -2,8 +2,8 @@
 
 For a grasp, the *closing box* is the region the pads sweep, in g_ref: x within the pads' half
 width, z within the pads' height (``HandGeometry.pad_z``), y between the fully open pads' inner
-faces (|y| ≤ max_opening / 2). The object's surface is sampled densely (seeded) and the samples
-inside the box are taken in g_ref.
+faces (|y| ≤ max_opening / 2). The object's mesh is taken into g_ref and the extremes of y over
+its triangles clipped to the box are found exactly (no sampling).
 
 Outer grasp: the left pad (+Y) starts at y = +o/2 and travels −Y until it touches the object
 point with the largest y, y_L; the right pad travels d_R = o/2 + y_R to the smallest, y_R. So
@@ -14,7 +14,7 @@ twice the offset of the object's extent between the pads from the pad midpoint. 
 on the opening: an object centred between the pads scores 0, one shifted by 5 mm along Y 10 mm.
 Inner grasp: the fingers open outwards inside a hole; y_L is the smallest y > 0 and y_R the largest
 y < 0 of the points in the box (|y| up to o/2 plus the finger width), with the same formula.
-A grasp with no object point in its box (inner: on one side of it) has no off-centring (NaN).
+A grasp with no part of the object in its box (inner: on one side of it) has no off-centring (NaN).
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
 from pbss_engine.export import Grasp
 from pbss_engine.gripper import (
@@ -81,44 +80,92 @@ class CentringResult:
         return np.asarray(self.off_centring * 1000.0)
 
 
-def surface_points(mesh: trimesh.Trimesh, *, spacing: float = 0.0004, seed: int = 0,
-                   max_points: int = 400_000) -> np.ndarray:
-    """(n, 3) seeded area-weighted surface samples, about one per ``spacing``² [m], plus the vertices."""
-    n = int(np.clip(mesh.area / spacing**2, 20_000, max_points))
-    pts, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
-    return np.concatenate([np.asarray(pts, float), np.asarray(mesh.vertices, float)])
+def _box_edges(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 12 edges of an axis-aligned box: origins (12, 3) and edge vectors (12, 3)."""
+    origins, dirs = [], []
+    for a in range(3):
+        b, c = (a + 1) % 3, (a + 2) % 3
+        for vb in (lo[b], hi[b]):
+            for vc in (lo[c], hi[c]):
+                o = np.empty(3)
+                o[a], o[b], o[c] = lo[a], vb, vc
+                d = np.zeros(3)
+                d[a] = hi[a] - lo[a]
+                origins.append(o)
+                dirs.append(d)
+    return np.array(origins), np.array(dirs)
+
+
+def extreme_y(tri: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, eps: float = 1e-9) -> tuple[float, float]:
+    """(min y, max y) over the parts of triangles (k, 3, 3) inside the box [lo, hi]; NaN if none.
+
+    Exact: y is linear, so its extremes over a triangle clipped by the box lie at a vertex of the
+    clipped polygon, which is a triangle vertex inside the box, a triangle edge crossing a box face,
+    or a box edge crossing the triangle.
+    """
+    cands = [tri.reshape(-1, 3)]
+    p0 = tri
+    d = np.roll(tri, -1, axis=1) - tri
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis in range(3):
+            for c in (lo[axis], hi[axis]):
+                t = (c - p0[..., axis]) / d[..., axis]
+                ok = np.isfinite(t) & (t >= 0.0) & (t <= 1.0)
+                pts = p0[ok] + t[ok][:, None] * d[ok]
+                pts[:, axis] = c
+                cands.append(pts)
+        o, e = _box_edges(lo, hi)
+        v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        pv = np.cross(e[:, None], e2[None])  # (12, k, 3)
+        det = np.sum(e1[None] * pv, axis=-1)
+        inv = 1.0 / det
+        tv = o[:, None] - v0[None]
+        u = np.sum(tv * pv, axis=-1) * inv
+        qv = np.cross(tv, e1[None])
+        v = np.sum(e[:, None] * qv, axis=-1) * inv
+        t = np.sum(e2[None] * qv, axis=-1) * inv
+        ok = (np.abs(det) > 1e-18) & (u >= -eps) & (v >= -eps) & (u + v <= 1 + eps) & (t >= 0.0) & (t <= 1.0)
+        cands.append((o[:, None] + t[..., None] * e[:, None])[ok])
+    pts = np.concatenate(cands)
+    inside = np.all((pts >= lo - eps) & (pts <= hi + eps), axis=1)
+    y = pts[inside, 1]
+    if not y.size:
+        return float("nan"), float("nan")
+    return float(y.min()), float(y.max())
 
 
 def off_centring(
-    points: np.ndarray,
+    mesh: trimesh.Trimesh,
     grasps: Sequence[Grasp],
     hand: HandGeometry,
     *,
     pads: PadBox | None = None,
 ) -> CentringResult:
-    """Off-centring of each grasp on an object given by surface points (n, 3) [m], object frame."""
+    """Off-centring of each grasp on the object's mesh [m], object frame (exact on the triangles)."""
     pads = pads or PadBox.of(hand)
-    tree = cKDTree(points)
+    verts = np.asarray(mesh.vertices, float)
+    faces = np.asarray(mesh.faces, int)
+    edge = float(np.linalg.norm(verts[faces] - verts[np.roll(faces, 1, axis=1)], axis=-1).max()) if len(faces) else 0.0
     o2 = 0.5 * hand.max_opening
     n = len(grasps)
     dl, dr = np.full(n, np.nan), np.full(n, np.nan)
     for i, g in enumerate(grasps):
         inner = g.mode == "inner"
         y_max = o2 + (hand.finger_width if inner else 0.0)
-        zc = 0.5 * (pads.z0 + pads.z1)
-        reach = float(np.sqrt(pads.half_x**2 + y_max**2 + (0.5 * (pads.z1 - pads.z0)) ** 2))
-        gio = g.gripper_in_object
-        centre = gio.apply(np.array([0.0, 0.0, zc]))
-        near = tree.query_ball_point(centre, reach)
-        if not near:
+        lo = np.array([-pads.half_x, -y_max, pads.z0])
+        hi = np.array([pads.half_x, y_max, pads.z1])
+        tf = g.object_in_gripper.as_matrix()
+        vg = verts @ tf[:3, :3].T + tf[:3, 3]  # in g_ref
+        close = np.all((vg >= lo - edge) & (vg <= hi + edge), axis=1)  # a face within reach has such a vertex
+        tri = vg[faces[close[faces].any(axis=1)]]
+        tri = tri[np.all((tri.max(axis=1) >= lo) & (tri.min(axis=1) <= hi), axis=1)]
+        if not len(tri):
             continue
-        p = g.object_in_gripper.apply(points[near])
-        inside = (np.abs(p[:, 0]) <= pads.half_x) & (p[:, 2] >= pads.z0) & (p[:, 2] <= pads.z1) & (np.abs(p[:, 1]) <= y_max)
-        y = p[inside, 1]
         if inner:
-            left, right = y[y > 0.0], y[y < 0.0]
-            if left.size and right.size:
-                dl[i], dr[i] = float(left.min()), float(-right.max())  # distance from the pad midpoint
-        elif y.size:
-            dl[i], dr[i] = o2 - float(y.max()), o2 + float(y.min())
+            y_l = extreme_y(tri, np.array([lo[0], 0.0, lo[2]]), hi)[0]
+            y_r = extreme_y(tri, lo, np.array([hi[0], 0.0, hi[2]]))[1]
+            dl[i], dr[i] = y_l, -y_r  # each wall's distance from the pad midpoint
+        else:
+            y_r, y_l = extreme_y(tri, lo, hi)
+            dl[i], dr[i] = o2 - y_l, o2 + y_r
     return CentringResult(tuple(g.id for g in grasps), dl, dr, np.abs(dl - dr))

@@ -25,7 +25,7 @@ DEFINITIONS = """\
   the open stroke, in the gripper frame); `d_left`, `d_right` are the distances each pad travels
   before it touches the nearest object point in the box; off-centring = `|d_left − d_right|`, which
   equals `|y_L + y_R|` (the object's extremes between the pads), twice the object's offset from the
-  pad midpoint. Surface sampled at ~0.4 mm spacing (seeded).
+  pad midpoint. Computed exactly on the mesh triangles clipped to the box.
 - **Robustness**: the good grasps (a seeded sample) re-simulated under each perturbation, one at a
   time; a grasp holds when it is still labelled good or discovered; per grasp the worst perturbation.
 - **Time per grasp** (Table 1): (sampling + scene − CoACD + simulation) / valid grasps (good +

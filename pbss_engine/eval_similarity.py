@@ -233,7 +233,8 @@ def analytic_grasps(
     from both ends; across the flat ends when the height fits. Ring: outer grasps across the wall
     from both ends at ``angles`` places around it, grasps around the whole ring when it fits, and
     inner grasps (closed fingers opening inside the hole) when the hole takes the closed fingers.
-    pad_half_width [m]: the pads' half size along g_ref X (default: half the finger width).
+    pad_half_width [m]: the pads' half size along g_ref X (default: half the finger width; pass
+    ``eval_centring.pad_box(gripper).half_x`` for the measured pads).
     """
     hx = pad_half_width if pad_half_width is not None else 0.5 * hand.hand_height
     fits = hand.max_opening - 2.0 * clearance
@@ -281,9 +282,11 @@ def analytic_grasps(
         r_in, r_out, h = d
         s = _centre_depth(-h / 2, h / 2, hand, clearance)
         if across(r_out - r_in):
+            # the curved inner wall is nearest to its pad at the pad's ends (±hx tangentially)
+            mid = 0.5 * (r_out + np.sqrt(max(r_in**2 - hx**2, 0.0)))
             for u in ring_dirs(angles, True):
                 for sign in (1.0, -1.0):
-                    poses.append(("outer", _frame(0.5 * (r_in + r_out) * u + sign * s * ez, -sign * ez, u)))
+                    poses.append(("outer", _frame(mid * u + sign * s * ez, -sign * ez, u)))
         if across(2 * r_out):
             side = _centre_depth(-r_out, r_out, hand, clearance)
             for u in ring_dirs(angles, True):
@@ -318,7 +321,7 @@ def _width(shape: Shape, mode: str, gio: Pose) -> float:
     return float(d[1] - d[0] if np.linalg.norm(radial) > 1e-9 else 2 * d[1])
 
 
-def reference_set(shape: Shape, hand: HandGeometry, *, gripper: str, **kwargs: int | float | None) -> GraspSet:
+def reference_set(shape: Shape, hand: HandGeometry, *, gripper: str, pad_half_width: float | None = None) -> GraspSet:
     """The analytic references of ``shape`` as a GraspSet, ready for ``write_grasps_xml``."""
-    grasps = analytic_grasps(shape, hand, **kwargs)  # type: ignore[arg-type]
+    grasps = analytic_grasps(shape, hand, pad_half_width=pad_half_width)
     return GraspSet(object=shape.label, scale=1.0, gripper=gripper, generator=f"pbss {__version__} analytic", grasps=grasps)

@@ -28,7 +28,7 @@ import numpy as np
 
 from pbss_engine import __version__
 from pbss_engine.errors import InputError
-from pbss_engine.eval_centring import CentringResult, off_centring, pad_box, surface_points
+from pbss_engine.eval_centring import CentringResult, off_centring, pad_box
 from pbss_engine.eval_robustness import DEFAULT_PERTURBATIONS, Perturbation, RobustnessResult, robustness
 from pbss_engine.eval_similarity import (
     SHAPE_KINDS,
@@ -39,6 +39,7 @@ from pbss_engine.eval_similarity import (
     reference_set,
 )
 from pbss_engine.export import Grasp, GraspSet, read_grasps_xml, write_grasps_xml
+from pbss_engine.gripper import HandGeometry
 
 STAGES = ("sampling", "scene", "decomposition", "simulation", "scoring", "export", "total")
 
@@ -104,12 +105,13 @@ class ObjectEval:
         return np.array([g.score for g in self.grasps])
 
 
-def load_reference(spec: str, *, hand: Any, gripper: str) -> tuple[list[Grasp], str]:
+def load_reference(spec: str, *, hand: HandGeometry, gripper: str, pad_half_width: float | None = None) -> tuple[list[Grasp], str]:
     """References from a grasps XML path or an analytic shape (``box:…``); returns them and a label."""
     kind = spec.partition(":")[0]
     if kind in SHAPE_KINDS and not Path(spec).exists():
         shape = parse_shape(spec)
-        return list(reference_set(shape, hand, gripper=gripper).grasps), f"analytic {shape.label}"
+        refs = reference_set(shape, hand, gripper=gripper, pad_half_width=pad_half_width).grasps
+        return list(refs), f"analytic {shape.label}"
     p = Path(spec)
     if not p.is_file():
         raise InputError(
@@ -157,14 +159,14 @@ def evaluate_run(
     obj = load_mesh(run["object"]["path"], scale=float(run["object"]["scale"]))
     grasps = tuple(read_grasps_xml(f / "grasps.xml").grasps)
 
-    pts = surface_points(obj.mesh, seed=seed)
-    centring = off_centring(pts, grasps, hand, pads=pad_box(gripper))
+    pads = pad_box(gripper)
+    centring = off_centring(obj.mesh, grasps, hand, pads=pads)
 
     sim = None
     label = None
     refs: list[Grasp] = []
     if reference is not None:
-        refs, label = load_reference(reference, hand=hand, gripper=gripper.name)
+        refs, label = load_reference(reference, hand=hand, gripper=gripper.name, pad_half_width=pads.half_x)
         sim = match_references(refs, grasps, similarity)
 
     rob = None
