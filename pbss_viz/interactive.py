@@ -374,6 +374,7 @@ class InteractiveSession:
                                        color=outcome_hex(None), done=False)
                 if self.view is not None:
                     self.view.colour(None)
+                    self._show_initial(runner, cand)
 
                 def on_step(m: mujoco.MjModel, d: mujoco.MjData, step: int, pace: dict[str, float] = pace) -> bool:
                     if self.controller.gate() == "abort":
@@ -421,6 +422,21 @@ class InteractiveSession:
                     i = back
         self.controller.update(done=True)
         return list(self.controller.history)
+
+    def _show_initial(self, runner: TrialRunner, cand: Candidate) -> None:
+        """The trial's first state, before its first step (so a paused start shows the scene)."""
+        assert self.view is not None
+        self.view.pose(_initial_data(runner, cand))
+
+
+def _initial_data(runner: TrialRunner, cand: Candidate) -> mujoco.MjData:
+    from pbss_engine.trial import STATE_SPEC
+
+    state, _ = runner.initial_state(cand)
+    d = mujoco.MjData(runner.model)
+    mujoco.mj_setState(runner.model, d, state, STATE_SPEC)
+    mujoco.mj_kinematics(runner.model, d)
+    return d
 
 
 def start_session(scene: Scene, trial_cfg: TrialConfig, metric: MetricConfig, candidates: Sequence[Candidate], *,
