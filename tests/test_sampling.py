@@ -28,6 +28,7 @@ EGAD = (Path(__file__).resolve().parents[1] / "../shared/data/egad_eval").resolv
 BOX = (0.05, 0.03, 0.04)
 SPHERE_R = 0.03
 TUBE = (0.03, 0.04, 0.03)  # inner radius, outer radius, height [m]
+TORUS = (0.035, 0.01)  # major, minor radius [m]: a 50 mm hole, 20 mm deep
 
 
 @cache
@@ -46,8 +47,11 @@ def candidates(shape: str, grip: str = "franka_hand", mode: str = "both") -> tup
         "box": lambda: trimesh.creation.box(BOX),
         "sphere": lambda: trimesh.creation.icosphere(subdivisions=4, radius=SPHERE_R),
         "tube": tube_mesh,
+        "torus": lambda: trimesh.creation.torus(major_radius=TORUS[0], minor_radius=TORUS[1]),
     }[shape]()
-    cfg = SamplerConfig(num_samples=200, grasp_mode=mode, seed=3)  # type: ignore[arg-type]
+    # the torus's hole wall is a small part of its surface: more samples to find it
+    n = 500 if shape == "torus" else 200
+    cfg = SamplerConfig(num_samples=n, grasp_mode=mode, seed=3)  # type: ignore[arg-type]
     return tuple(sample_candidates(mesh, gripper(grip).geometry, cfg))
 
 
@@ -103,6 +107,22 @@ def test_tube_has_inner_candidates_within_the_stroke() -> None:
         assert abs(z[2]) > 0.5  # the fingers go in through the opening, not through the wall
 
 
+def test_torus_has_inner_candidates_through_the_hole() -> None:
+    """A 50 mm hole takes the closed franka fingers (40 mm with clearance) with ~2 mm to spare.
+
+    Few survive (4 of 500 samples): at 3 mm voxels the 1 mm contact band on the concave wall often
+    holds one pad edge only, and the one-sided mean normal (27° off Y) fails the antipodal test."""
+    inner = candidates("torus", mode="inner")
+    assert len(inner) >= 3
+    hand = gripper().geometry
+    for c in inner:
+        assert 2 * hand.finger_width < c.width <= 2 * (TORUS[0] - TORUS[1]) + 1e-3
+        assert abs(axes(c)[2, 2]) > 0.9  # in along the torus axis
+    depths = {c.id: max_penetration("torus", "franka_hand", c) for c in inner[:60]}
+    worst = max(depths, key=lambda k: depths[k])
+    assert depths[worst] <= 1e-3, (worst, depths[worst])
+
+
 # ---------------------------------------------------------------------------------------------
 # Independent route: pose the gripper's MuJoCo model around the object, look for penetration
 
@@ -112,6 +132,15 @@ def _object_geoms(shape: str, body: mujoco.MjsBody) -> None:
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[s / 2 for s in BOX])
     elif shape == "sphere":
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[SPHERE_R, 0, 0])
+    elif shape == "torus":  # 48 capsules along the ring: the hole at most 0.1 mm narrower
+        big, small = TORUS
+        n = 48
+        for i in range(n):
+            a0, a1 = 2 * np.pi * i / n, 2 * np.pi * (i + 1) / n
+            body.add_geom(
+                type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[small, 0, 0],
+                fromto=[big * np.cos(a0), big * np.sin(a0), 0.0, big * np.cos(a1), big * np.sin(a1), 0.0],
+            )
     else:  # the tube as 48 box segments (convex pieces, analytic)
         r_in, r_out, h = TUBE
         n = 48
