@@ -42,11 +42,11 @@ class MetricConfig:
     """Thresholds and weights. Defaults were chosen by measurement (README, "Thresholds")."""
 
     pos_th: float = 0.001  # m: mean movement per record interval that scores St = 0
-    rot_th: float = 0.0005  # mean 1 − (q·q')² per interval that scores Sr = 0
+    rot_th: float = 0.0001  # mean 1 − (q·q')² per interval that scores Sr = 0 (≈ 1.15° per interval)
     w_t: float = 0.5
     w_r: float = 0.5
-    threshold: float = 0.8
-    discovered_threshold: float = 0.9
+    threshold: float = 0.9
+    discovered_threshold: float = 0.95
 
     def __post_init__(self) -> None:
         if not self.pos_th > 0:

@@ -128,3 +128,27 @@ def test_config_errors_name_the_key(tmp_path: Path) -> None:
     saved = tmp_path / "saved.json"
     saved.write_text(json.dumps(cfg.to_json()))
     assert load_config(saved) == cfg
+
+
+@pytest.mark.parametrize("gripper", ["franka_hand", "robotiq_2f85"])
+def test_egad_run_writes_good_grasps(gripper: str, cache_dir: Path, tmp_path: Path) -> None:
+    from conftest import data_path
+
+    mesh = data_path("egad_eval", "G2.obj")
+    cfg = load_config(None, {"object": str(mesh), "gripper": gripper, "fit_to_gripper": True, "max_candidates": 24})
+    s = pipeline.run_pipeline(cfg, out=tmp_path / "egad", cache_dir=cache_dir)
+    gs = read_grasps_xml(tmp_path / "egad" / "grasps.xml")
+    assert s.counts["good"] > 0 and any(g.kind == "good" for g in gs.grasps)
+    assert gs.gripper == gripper and gs.scale == pytest.approx(s.scene and json.loads((tmp_path / "egad" / "run.json").read_text())["object"]["scale"])
+
+
+def test_demo_mug_has_inner_and_outer_grasps(cache_dir: Path, tmp_path: Path) -> None:
+    from pbss_engine.demo import demo_object
+
+    path = demo_object(tmp_path)
+    cfg = load_config(None, {"object": str(path), "gripper": "franka_hand", "max_candidates": 60, "seed": 1})
+    s = pipeline.run_pipeline(cfg, out=tmp_path / "demo", cache_dir=cache_dir)
+    run = json.loads((tmp_path / "demo" / "run.json").read_text())
+    assert run["candidates_by_mode"]["inner"] > 0 and run["candidates_by_mode"]["outer"] > 0
+    modes = {g.mode for g in read_grasps_xml(tmp_path / "demo" / "grasps.xml").grasps}
+    assert s.grasps > 0 and "outer" in modes
