@@ -50,7 +50,7 @@ from pbss_engine.sampling import Candidate
 from pbss_engine.scene import Scene
 from pbss_engine.trial import Trajectory
 from pbss_viz.geometry import HULL_GROUP, body_poses, scene_meshes, viewed_bodies, wxyz_to_xyzw
-from pbss_viz.palette import outcome_rgb
+from pbss_viz.palette import NEUTRAL, outcome_rgb
 from pbss_viz.replay import RunReplay, StateReplayer, TrialView, interval_movement, running_scores
 
 FORCE_SCALE = 0.0005  # m of arrow per N of normal force
@@ -100,9 +100,12 @@ def blueprint(keys: Sequence[str] = ()) -> Any:
                 row_shares=[5, 1],
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(name="score", origin="/", contents=each("score") + each("final_score")),
-                rrb.TimeSeriesView(name="movement per interval", origin="/", contents=each("movement/**")),
-                rrb.TimeSeriesView(name="finger forces [N]", origin="/", contents=each("forces/**")),
+                rrb.TimeSeriesView(name="score", origin="/", contents=each("score") + each("final_score"),
+                                   plot_legend=rrb.PlotLegend(visible=False)),
+                rrb.TimeSeriesView(name="movement per interval", origin="/", contents=each("movement/**"),
+                                   plot_legend=rrb.PlotLegend(visible=False)),
+                rrb.TimeSeriesView(name="finger forces [N]", origin="/", contents=each("forces/**"),
+                                   plot_legend=rrb.PlotLegend(visible=False)),
                 rrb.Horizontal(
                     rrb.BarChartView(name="outcomes (fall, bad, good, discovered)", origin="/run/counts"),
                     rrb.BarChartView(name="score histogram", origin="/run/score_histogram"),
@@ -112,8 +115,9 @@ def blueprint(keys: Sequence[str] = ()) -> Any:
             ),
             column_shares=[3, 2],
         ),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(timeline="replay", play_state="paused"),
-        collapse_panels=False,
     )
 
 
@@ -148,6 +152,12 @@ class RerunLogger:
             else:
                 path = f"{body_path(g.body)}/{g.name}"
             rgba = np.round(np.asarray(g.rgba) * 255).astype(np.uint8)
+            if path == "world/object/visual":  # its colour changes per trial: static data would shadow that
+                self.rec.log(path, rr.Mesh3D(vertex_positions=g.vertices, triangle_indices=g.faces), static=True)
+                self.rec.set_time("replay", duration=0.0)
+                self.rec.log(path, rr.Mesh3D.from_fields(albedo_factor=[*NEUTRAL, 255]))
+                self.rec.reset_time()
+                continue
             self.rec.log(
                 path,
                 rr.Mesh3D(vertex_positions=g.vertices, triangle_indices=g.faces, albedo_factor=rgba),
@@ -193,7 +203,7 @@ class RerunLogger:
             self.rec.log(
                 "status",
                 rr.TextDocument(
-                    f"### trial {index}: `{trial.candidate.id}` gravity {t.gravity_id} ({trial.candidate.mode})\n"
+                    f"**trial {index}: `{trial.candidate.id}` gravity {t.gravity_id} ({trial.candidate.mode})**  \n"
                     f"**{trial.outcome.value}**, score {s.score:.3f} (St {s.st:.3f}, Sr {s.sr:.3f}; "
                     f"tm {s.tm * 1000:.3f} mm, rm {s.rm:.2e}; second half {s.second_half:.3f})"
                     + ("; fell" if t.fell else ""),

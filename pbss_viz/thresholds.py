@@ -108,6 +108,7 @@ def plot(rows: Sequence[SweepRow], path: Path | str, *, title: str = "") -> Path
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     params = list(dict.fromkeys(r.param for r in rows))
     fig, axes = plt.subplots(1, len(params), figsize=(4.6 * len(params), 3.8), squeeze=False)
@@ -124,6 +125,7 @@ def plot(rows: Sequence[SweepRow], path: Path | str, *, title: str = "") -> Path
                 ax.axvline(r.value, color="#777777", lw=0.8, ls=":")
         if p in ("pos_th", "rot_th"):
             ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel({"pos_th": "pos_th [m]", "rot_th": "rot_th", "threshold": "score threshold"}[p])
         ax.set_ylabel("candidates")
         ax.grid(alpha=0.3)

@@ -206,7 +206,7 @@ def test_engine_imports_no_viz() -> None:
     code = ("import sys, pbss_engine, pbss_engine.pipeline, pbss_engine.cli, pbss_engine.trial; "
             "bad = [m for m in ('rerun', 'meshcat', 'foxglove', 'pbss_viz', 'mcap') if m in sys.modules]; "
             "sys.exit(f'engine imported {bad}' if bad else 0)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    r = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr + r.stdout
 
 

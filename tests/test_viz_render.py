@@ -1,0 +1,94 @@
+"""pbss_viz video: `pbss video` renders saved trials offscreen in the outcome colours, as H.264.
+
+Rendering runs in a child process with MUJOCO_GL=egl from its start (mujoco picks its OpenGL
+backend when first imported). Checks are coarse pixel checks, no golden images.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_viz_logging import build_runs
+
+from pbss_viz.palette import DISCOVERED, FAILED, GOOD
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    return build_runs(tmp_path_factory.mktemp("viz"))
+
+
+def pbss(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL") or "egl")
+    return subprocess.run([sys.executable, "-m", "pbss_viz.cli", *args], check=False, capture_output=True, text=True,
+                          env=env,
+                          timeout=timeout)
+
+
+def _frames(path: Path) -> list[np.ndarray]:
+    import imageio.v2 as imageio
+
+    with imageio.get_reader(str(path), format="FFMPEG") as r:
+        return [np.asarray(f) for f in r]
+
+
+def _border(img: np.ndarray, px: int = 2) -> np.ndarray:
+    """The median colour of the outermost pixels (the border, away from the banner's corner)."""
+    h, w = img.shape[:2]
+    strips = [img[h - px :, w // 4 : 3 * w // 4], img[h // 3 : 2 * h // 3, :px], img[h // 3 : 2 * h // 3, w - px :]]
+    return np.median(np.concatenate([s.reshape(-1, 3) for s in strips]), axis=0)
+
+
+def _close(rgb: np.ndarray, want: tuple[int, int, int], tol: float = 40) -> bool:
+    return bool(np.abs(rgb - np.asarray(want, float)).max() < tol)
+
+
+def test_clips_carry_the_outcome_colour(runs: dict[str, Path], tmp_path: Path) -> None:
+    r = pbss("video", str(runs["labelled"]), "--trials", "all", "--per-trial", str(tmp_path), "--width", "96",
+             "--height", "72", "--fps", "8")
+    assert r.returncode == 0, r.stderr
+    clips = sorted(tmp_path.glob("*.mp4"))
+    assert len(clips) == 3
+    from pbss_viz.replay import load_replay
+
+    want = {"good": GOOD, "fall": FAILED, "discovered": DISCOVERED}
+    for t in load_replay(runs["labelled"]).trials:
+        clip = tmp_path / f"{t.candidate.id}_g{t.trajectory.gravity_id}.mp4"
+        frames = _frames(clip)
+        assert len(frames) >= 5
+        for f in (frames[0], frames[-1]):
+            assert f.shape == (72, 96, 3)
+            assert _close(_border(f), want[t.outcome.value]), (t.outcome, _border(f))
+            inner = f[10:-10, 10:-10].astype(float)
+            assert inner.std() > 5  # a scene, not a flat frame
+
+
+def test_clip_is_h264_and_grid_and_png(runs: dict[str, Path], tmp_path: Path) -> None:
+    import imageio.v2 as imageio
+
+    clip = tmp_path / "grid.mp4"
+    png = tmp_path / "still.png"
+    r = pbss("video", str(runs["labelled"]), "--trials", "all", "--grid", "3", "--out", str(clip), "--width", "96",
+             "--height", "72", "--fps", "5")
+    assert r.returncode == 0, r.stderr
+    with imageio.get_reader(str(clip), format="FFMPEG") as rd:
+        meta = rd.get_meta_data()
+        first = np.asarray(rd.get_data(0))
+    assert meta["codec"] == "h264" and first.shape == (72, 288, 3)
+    cells = [first[:, i * 96 : (i + 1) * 96] for i in range(3)]
+    assert [_close(_border(c), w) for c, w in zip(cells, (GOOD, FAILED, DISCOVERED), strict=True)] == [True] * 3
+    r = pbss("video", str(runs["labelled"]), "--trials", "failed", "--png", str(png), "--width", "96", "--height", "72",
+             "--at", "0.3")
+    assert r.returncode == 0, r.stderr
+    img = imageio.imread(png)
+    assert img.shape == (72, 96, 3) and _close(_border(img), FAILED)
+
+
+def test_video_rejects_unknown_trials(runs: dict[str, Path]) -> None:
+    r = pbss("video", str(runs["run"]), "--trials", "nope")
+    assert r.returncode == 2 and "no trial 'nope'" in r.stderr and "Traceback" not in r.stderr
