@@ -74,6 +74,7 @@ def add_commands(sub: Any) -> None:
     _add_browser_args(p)
     p.add_argument("--grpc-port", type=int, default=0, help="the viewer's data port (default: a free one)")
     p.add_argument("--rebuild", action="store_true", help="re-log a run folder's viz/run.rrd even if up to date")
+    p.add_argument("--trials", default="all", help="a run folder's trials to log (as `pbss video --trials`)")
     p.add_argument("--live", action="store_true",
                    help="an empty viewer to stream into: pbss run ... --rerun-connect <the printed URL>")
     p.add_argument("--serve-for", type=float, default=None, metavar="SECONDS",
@@ -133,15 +134,27 @@ def _add_interactive_args(p: argparse.ArgumentParser, *, in_run: bool = False) -
     g.add_argument("--exit-when-done", action="store_true", help="exit after the last candidate (default: wait)")
 
 
+def _exit_on_sigterm() -> None:
+    """SIGTERM ends a serving command like Ctrl-C does: through ``finally``, servers closed."""
+    import signal
+
+    def stop(signum: int, frame: object) -> None:
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, stop)
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     from pbss_viz.view import recording_for, serve
+
+    _exit_on_sigterm()
 
     if args.live:
         source = None
     elif args.source is None:
         raise InputError("pbss view needs a run folder, an .rrd or an .mcap (or --live)")
     else:
-        source = recording_for(args.source, rebuild=args.rebuild)
+        source = recording_for(args.source, rebuild=args.rebuild, trials=args.trials)
     with serve(source, web_port=args.port, grpc_port=args.grpc_port) as server:
         if source is not None:
             print(f"serving {source}", flush=True)
@@ -248,6 +261,7 @@ def cmd_thresholds(args: argparse.Namespace) -> int:
         if args.view:
             from pbss_viz.view import serve
 
+            _exit_on_sigterm()
             with serve(rrd, web_port=args.port) as server:
                 _open(server.url, args)
                 _wait(None, server.proc)
@@ -273,6 +287,8 @@ def cmd_interactive(args: argparse.Namespace) -> int:
 
 def _interactive(scene: Any, trial_cfg: Any, metric: Any, candidates: Sequence[Any], args: argparse.Namespace) -> int:
     from pbss_viz.interactive import start_session
+
+    _exit_on_sigterm()
 
     session, hub = start_session(scene, trial_cfg, metric, candidates, port=args.port,
                                  start_paused=args.start_paused, speed=args.speed)

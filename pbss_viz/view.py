@@ -11,6 +11,7 @@ MCAP itself, Foxglove schemas included).
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -72,13 +73,24 @@ class ViewerServer:
         return f"rerun+http://{self.host}:{self.grpc_port}/proxy"
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
+        """Stop the server: its whole process group (``python -m rerun`` runs the viewer binary as
+        a child, which outlives a wrapper killed alone)."""
+        for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
             try:
-                self.proc.wait(timeout=5)
+                os.killpg(self.proc.pid, sig)
+            except (ProcessLookupError, PermissionError):
+                break
+            try:
+                self.proc.wait(timeout=wait)
             except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+                continue
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline:  # the binary may outlive its wrapper by a moment
+                try:
+                    os.killpg(self.proc.pid, 0)
+                except ProcessLookupError:
+                    return
+                time.sleep(0.05)
 
     def __enter__(self) -> ViewerServer:
         return self
@@ -111,8 +123,9 @@ def serve(source: Path | None, *, host: str = HOST, web_port: int = 0, grpc_port
     return server
 
 
-def recording_for(path: Path, *, rebuild: bool = False) -> Path:
-    """The file to serve for ``path``: itself (.rrd, .mcap) or a run folder's ``viz/run.rrd``."""
+def recording_for(path: Path, *, rebuild: bool = False, trials: str = "all") -> Path:
+    """The file to serve for ``path``: itself (.rrd, .mcap) or a run folder's ``viz/run.rrd``
+    (``viz/trials-<digest>.rrd`` for a ``trials`` selection, see :func:`select_trials`)."""
     p = Path(path)
     if p.is_file():
         if p.suffix.lower() not in SUFFIXES:
@@ -120,15 +133,19 @@ def recording_for(path: Path, *, rebuild: bool = False) -> Path:
         return p
     if not p.is_dir():
         raise InputError(f"'{p}' does not exist: give a run folder (the --out of `pbss run`), an .rrd or an .mcap")
-    rrd = p / "viz" / "run.rrd"
+    import hashlib
+
+    name = "run" if trials == "all" else "trials-" + hashlib.sha256(trials.encode()).hexdigest()[:10]
+    rrd = p / "viz" / f"{name}.rrd"
     sources = [p / "trajectories.npz", p / "results.json", p / "run.json"]
     newest = max((s.stat().st_mtime for s in sources if s.exists()), default=0.0)
     if rebuild or not rrd.exists() or rrd.stat().st_mtime < newest:
-        from pbss_viz.replay import load_replay
+        from pbss_viz.replay import load_replay, select_trials
         from pbss_viz.rerun_log import save_rrd
 
         rrd.parent.mkdir(exist_ok=True)
-        save_rrd(load_replay(p), rrd)
+        replay = load_replay(p)
+        save_rrd(replay, rrd, select_trials(replay.trials, trials))
     return rrd
 
 

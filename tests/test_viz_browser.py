@@ -43,6 +43,13 @@ def browser() -> Iterator[object]:
         b.close()
 
 
+def _new_page(browser: object) -> object:
+    """A page that reaches only 127.0.0.1 (the rerun viewer asks for a web font; it fails at once)."""
+    page = browser.new_page(viewport={"width": 1280, "height": 800})  # type: ignore[attr-defined]
+    page.route("**/*", lambda r: r.continue_() if "//127.0.0.1" in r.request.url else r.abort())
+    return page
+
+
 def _start(*args: str) -> tuple[subprocess.Popen[str], str]:
     """Start `pbss ARGS` and return it with the first http://127.0.0.1 URL it prints."""
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL") or "egl")
@@ -93,7 +100,7 @@ def _wait_for_scene(page: object, box: tuple[float, float, float, float], out: P
     last = (False, 0.0, 0)
     while time.monotonic() < deadline:
         time.sleep(1.0)
-        png = page.screenshot()  # type: ignore[attr-defined]
+        png = page.screenshot(timeout=60_000)  # type: ignore[attr-defined]
         last = _shows_scene(png, box)
         if last[0]:
             out.write_bytes(png)
@@ -106,13 +113,16 @@ def test_pbss_view_shows_the_recording(runs: dict[str, Path], browser: object, t
     proc, url = _start("view", str(runs["run"]), "--no-browser", "--serve-for", "120")
     try:
         assert url.startswith("http://127.0.0.1:") and "127.0.0.1%3A" in url  # the viewer and its data stream
-        page = browser.new_page(viewport={"width": 1280, "height": 800})  # type: ignore[attr-defined]
-        page.goto(url + "&renderer=webgl")
+        page = _new_page(browser)
+        page.goto(url + "&renderer=webgl")  # type: ignore[attr-defined]
         _wait_for_scene(page, (0.17, 0.08, 0.52, 0.62), tmp_path / "view.png", timeout=60)
         page.close()
         assert (runs["run"] / "viz" / "run.rrd").exists()
     finally:
         _stop(proc)
+    port = url.split(":")[2].split("/")[0]
+    left = subprocess.run(["pgrep", "-f", f"web-viewer-port {port}"], check=False, capture_output=True, text=True)
+    assert left.stdout.strip() == "", "the viewer server outlived `pbss view`"
 
 
 def test_interactive_page_shows_the_scene_and_obeys(runs: dict[str, Path], browser: object, tmp_path: Path) -> None:
@@ -128,8 +138,8 @@ def test_interactive_page_shows_the_scene_and_obeys(runs: dict[str, Path], brows
             with urllib.request.urlopen(req, timeout=5) as r:
                 return json.loads(r.read())  # type: ignore[no-any-return]
 
-        page = browser.new_page(viewport={"width": 1280, "height": 800})  # type: ignore[attr-defined]
-        page.goto(url)
+        page = _new_page(browser)
+        page.goto(url)  # type: ignore[attr-defined]
         _wait_for_scene(page, (0.05, 0.1, 0.75, 0.9), tmp_path / "interactive.png", timeout=30)
         s = api("/api/state")
         assert s["paused"] is True and s["candidate_id"] == ids[0] and s["step"] == 0

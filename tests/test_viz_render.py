@@ -92,3 +92,26 @@ def test_clip_is_h264_and_grid_and_png(runs: dict[str, Path], tmp_path: Path) ->
 def test_video_rejects_unknown_trials(runs: dict[str, Path]) -> None:
     r = pbss("video", str(runs["run"]), "--trials", "nope")
     assert r.returncode == 2 and "no trial 'nope'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_run_video_uses_the_same_renderer(runs: dict[str, Path], tmp_path: Path) -> None:
+    mesh = runs["run"].parent / "box.obj"
+    cache = runs["run"].parent / "cache"
+    out = tmp_path / "run"
+    r = pbss("run", str(mesh), "--max-candidates", "2", "--samples", "60", "--mode", "hst", "--out", str(out),
+             "--cache", str(cache), "--quiet", "--video", "--rerun", str(tmp_path / "run.rrd"), timeout=180)
+    assert r.returncode == 0, r.stderr
+    clips = sorted((out / "videos").glob("*.mp4"))
+    assert len(clips) == 2
+    f = _frames(clips[0])[-1]
+    assert f.shape == (480, 640, 3) and _close(_border(f), GOOD)
+    assert (tmp_path / "run.rrd").stat().st_size > 10_000
+
+
+def test_run_mode_interactive_runs_each_candidate(runs: dict[str, Path]) -> None:
+    mesh = runs["run"].parent / "box.obj"
+    r = pbss("run", str(mesh), "--max-candidates", "2", "--samples", "60", "--mode", "interactive", "--cache",
+             str(runs["run"].parent / "cache"), "--no-browser", "--exit-when-done", "--speed", "50", timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "http://127.0.0.1:" in r.stdout
+    assert r.stdout.count(": good") == 2, r.stdout

@@ -31,6 +31,7 @@ pbss video "$work/run" --trials "$keys" --grid 4 --width 320 --height 240 --at 0
 pbss thresholds "$work/run" --out "$work/thresholds" --points 9
 cp "$work/thresholds/thresholds.png" "$here/thresholds.png"
 
+rm -f "$work/view.log" "$work/interactive.log"
 shoot() {  # shoot URL OUT SECONDS
   python - "$1" "$2" "$3" <<'PY'
 import sys, time
@@ -40,19 +41,27 @@ with sync_playwright() as p:
     b = p.chromium.launch(executable_path="/usr/bin/chromium",
                           args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"])
     page = b.new_page(viewport={"width": 1280, "height": 800})
+    # offline: anything not on 127.0.0.1 (the viewer asks for a web font) fails at once
+    page.route("**/*", lambda r: r.continue_() if "//127.0.0.1" in r.request.url else r.abort())
     page.goto(url)
     time.sleep(wait)
-    page.screenshot(path=out)
+    page.screenshot(path=out, timeout=120_000)
     b.close()
 PY
 }
-url_of() { grep -m1 -o 'http://127\.0\.0\.1:[0-9]*/[^ ]*' "$1"; }
+url_of() {  # the first URL a server printed to its log (waits for it)
+  for _ in $(seq 120); do
+    if grep -q -o 'http://127\.0\.0\.1:[0-9]*/' "$1"; then grep -m1 -o 'http://127\.0\.0\.1:[0-9]*/[^ ]*' "$1"; return; fi
+    sleep 1
+  done
+  return 1
+}
 
-pbss view "$work/run" --no-browser --serve-for 90 > "$work/view.log" 2>&1 & view_pid=$!
-sleep 8; shoot "$(url_of "$work/view.log")&renderer=webgl" "$here/view.png" 25
+pbss view "$work/run" --trials "$keys" --no-browser --serve-for 90 > "$work/view.log" 2>&1 & view_pid=$!
+shoot "$(url_of "$work/view.log")&renderer=webgl" "$here/view.png" 50
 kill "$view_pid" || true
 
 pbss interactive "$work/run" --no-browser --speed 0.5 --candidates "$(echo "$keys" | tr ',' '\n' | sed 's|/g.*||' | sort -u | paste -sd,)" \
   > "$work/interactive.log" 2>&1 & int_pid=$!
-sleep 8; shoot "$(url_of "$work/interactive.log")" "$here/interactive.png" 6
+shoot "$(url_of "$work/interactive.log")" "$here/interactive.png" 6
 kill "$int_pid" || true
