@@ -13,8 +13,13 @@ centring and de-duplication:
    maxima the deepest collision-free insertion of every lateral placement follows at once.
 4. Outer grasps (fingers open): the middle free placement, pushed as deep as it stays free (GPD),
    then shifted along Y so both pads are equidistant from the points between them (centred).
-   Inner grasps (fingers closed, inserted into an opening): the closing axis is the wall's normal;
-   viable when the closed fingers fit and both walls at pad height lie within the opening stroke.
+   Inner grasps (fingers closed, inserted into an opening, pads level with the sample): the
+   closing axis is the wall's normal; the hand slides along X onto the widest chord (through a
+   hole's axis) and is tested exactly, point by point, against the fingers' outline grown by a
+   rounded clearance (a hole only a little wider than the closed fingers' diagonal leaves no room
+   for 1 mm bins). Viable when the closed fingers and the palm are free, both walls at pad height
+   lie within the opening stroke, and the walls' contact regions over the pad footprint face the
+   pads (:func:`_search_inner`).
 
 Frames: the hand pose in the object is ``gripper_in_object`` (g_ref → object); the physics stage
 uses its inverse, ``object_in_gripper``. Quaternions are wxyz.
@@ -225,6 +230,7 @@ class _ModeGeometry:
     palm_half: tuple[float, float]
     pad_band: tuple[float, float]  # pad z extent (inner grasps: where the walls are measured)
     max_width: float
+    clearance: float  # included in finger_bands, half_x and palm_half
 
 
 def _mode_geometry(mode: GraspMode, hand: HandGeometry, cfg: SamplerConfig) -> _ModeGeometry:
@@ -252,6 +258,7 @@ def _mode_geometry(mode: GraspMode, hand: HandGeometry, cfg: SamplerConfig) -> _
         palm_half=(hand.palm_half_extent[0] + clr, hand.palm_half_extent[1] + clr),
         pad_band=hand.pad_z,
         max_width=w,
+        clearance=clr,
     )
 
 
@@ -266,6 +273,7 @@ class _Found:
     width: F64
     off_centre: F64  # remaining off-centring after centring [m] (0 unless the centred hand collides)
     gpd_off_centre: F64  # off-centring of GPD's middle placement [m]
+    shift_x: F64  # hand origin offset along X from the sample's line [m] (inner grasps; outer: 0)
 
 
 def _rotations(mode: GraspMode, k: int) -> F64:
@@ -476,6 +484,7 @@ def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerC
         width=width[valid],
         off_centre=off[valid],
         gpd_off_centre=np.abs(shift)[valid],
+        shift_x=np.zeros(int(valid.sum())),
     )
 
 
@@ -537,6 +546,225 @@ def _window_max(a: NDArray[np.float32], rows: I64, b0: Any, b1: Any) -> F64:
     return np.asarray(vals.max(axis=1, initial=-np.inf), float)
 
 
+# ---------------------------------------------------------------------------------------------
+# Inner grasps: the closed fingers go in through an opening and open against its walls
+
+
+_X_SEARCH = 0.003  # inner grasps: the hand slides along X up to this far, to the widest chord [m]
+_X_STEP = 0.00025  # ... in steps of this [m]
+_GAP_TOL = 0.0005  # inner orientations of a sample kept: gap within this of its widest [m]
+
+
+@dataclass(frozen=True)
+class _InnerPoints:
+    """Points of inner groups in their hand frames (origin at the sample point), sorted by group:
+    what the closed fingers (slid along X by up to _X_SEARCH) or the palm can touch."""
+
+    x: F32
+    y: F32
+    z: F32
+    grp: I64
+    pt: I64  # index into the cloud
+
+
+def _inner_reach(geo: _ModeGeometry, cfg: SamplerConfig) -> tuple[float, float, float]:
+    """(depth of the wall contact regions behind the first contact, lowest and highest hand-frame y
+    of the finger points that matter) [m]. The sample is a near-wall point at y = 0, so nothing
+    behind y = −depth touches or limits the near finger; beyond y_max lies no hand centre's wall."""
+    depth = max(cfg.voxel, _BIN) + cfg.contact_tol
+    y_max = float(geo.placements.max()) + geo.finger_bands[0][1] + _X_SEARCH + 2.0 * _BIN
+    return depth, -depth, y_max
+
+
+def _inner_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry, cfg: SamplerConfig) -> _InnerPoints:
+    """Like :func:`_group_points`, with x kept and the inner crop: the finger column widened by
+    the X search and the rounded clearance, from the fingertips' clearance up; the palm's slab."""
+    clr = geo.clearance
+    _, y_lo, y_max = _inner_reach(geo, cfg)
+    hx_f, hx_p = geo.half_x + _X_SEARCH, geo.palm_half[0] + _X_SEARCH
+    z_f, z_p = geo.tip_z - clr, geo.palm_z - clr
+    py_lo, py_hi = -geo.palm_half[1], float(geo.placements.max()) + geo.palm_half[1]
+    n = p1.shape[1]
+    step = max(1, _CHUNK_PAIRS // max(n, 1))
+    out: list[tuple[Any, ...]] = []
+    for g0 in range(0, len(axes), step):
+        a = axes[g0 : g0 + step]
+        w = np.concatenate([a, -np.einsum("gij,gj->gi", a, origin[g0 : g0 + step])[..., None]], axis=2)
+        c = (w.astype(np.float32).reshape(-1, 4) @ p1).reshape(len(a), 3, n)
+        x, y, z = c[:, 0], c[:, 1], c[:, 2]
+        ax = np.abs(x)
+        fm = (ax <= hx_f) & (z >= z_f) & (y >= y_lo) & (y <= y_max)
+        pm = (ax <= hx_p) & (z >= z_p) & (y >= py_lo) & (y <= py_hi)
+        g, q = np.nonzero(fm | pm)
+        out.append((x[g, q], y[g, q], z[g, q], g + g0, q))
+    if not out:
+        e32, ei = np.zeros(0, np.float32), np.zeros(0, np.int64)
+        return _InnerPoints(e32, e32, e32, ei, ei)
+    cols = [np.concatenate(col) for col in zip(*out, strict=True)]
+    return _InnerPoints(*cols)
+
+
+def _reduce_groups(op: np.ufunc, vals: NDArray[Any], grp: I64, n: int, fill: float) -> NDArray[Any]:
+    """op (np.maximum, np.minimum, np.add) over the rows of vals (m, ...) of each group; grp (m,)
+    sorted. Groups without rows get `fill`. Contiguous segments: one reduceat, no scatter."""
+    out = np.full((n, *vals.shape[1:]), fill, vals.dtype)
+    if len(grp):
+        starts = np.flatnonzero(np.concatenate([[True], grp[1:] != grp[:-1]]))
+        out[grp[starts]] = op.reduceat(vals, starts, axis=0)
+    return out
+
+
+def _first_gaps(pts: _InnerPoints, groups: int, geo: _ModeGeometry, cfg: SamplerConfig) -> F64:
+    """Per group, a hand-frame y between the near and the far wall (NaN where there is none): the
+    middle of the first run of free 1 mm bins from the sample (y = 0) that is nearly wide enough
+    for the closed fingers, in the column the unshifted fingers (no clearance) sweep."""
+    _, _, y_max = _inner_reach(geo, cfg)
+    hx0 = geo.half_x - geo.clearance
+    f0 = geo.finger_bands[0][1] - geo.clearance
+    nb = int(np.ceil(y_max / _BIN)) + 1
+    m = (np.abs(pts.x) <= hx0) & (pts.z >= geo.tip_z) & (pts.z <= geo.palm_z) & (pts.y >= 0.0)
+    b = np.minimum((pts.y[m] * (1.0 / _BIN)).astype(np.int64), nb - 1)
+    occ = np.zeros((groups, nb), bool)
+    occ[pts.grp[m], b] = True
+    occ[:, 0] = True  # the sample itself
+    occ[:, -1] = False  # beyond the reach: no far wall
+    idx = np.arange(nb)
+    last = np.maximum.accumulate(np.where(occ, idx, -1), axis=1)
+    prev = np.concatenate([np.full((groups, 1), -1), last[:, :-1]], axis=1)  # last occupied before
+    run = np.where(occ, idx - 1 - prev, -1)  # free bins just before each occupied one
+    # generous: sliding along X and the binning can each widen the gap a little
+    hit = run >= int(np.floor((2.0 * f0 - _X_SEARCH - 2.0 * _BIN) / _BIN))
+    first = np.argmax(hit, axis=1)
+    rows = np.arange(groups)
+    mid = (prev[rows, first] + 1 + first) * (0.5 * _BIN)
+    return np.where(hit.any(axis=1), mid, np.nan)
+
+
+def _search_inner(
+    pts: _InnerPoints, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerConfig, *, owner: I64
+) -> _Found:
+    """Inner grasps of groups (axes: (groups, 3, 3) rows X, Y, Z in the object frame): the closed
+    fingers at the sample's height, between the near wall (the sample's, y ≈ 0) and a far wall.
+
+    1. A split y between the walls (:func:`_first_gaps`); points below it are near-wall points.
+    2. Slide the hand along X (±_X_SEARCH) to the widest gap: per shift u, the near limit A(u) is the
+       highest near point plus its clearance to the finger's rounded outline (clearance at |x−u| ≤
+       the finger's half extent, falling off as a circle beyond it), the far limit B(u) likewise.
+       The closed fingers fit where B − A ≥ their width; on a hole this centres the hand on the
+       chord through the axis, which the sample's normal misses by ~r·(normal error).
+    3. The walls at pad height over the pad footprint: extremes lo, hi (width = hi − lo), and the
+       contact regions: per footprint cell the wall's front (within contact_tol), within a cell
+       of the extreme. Their mean normals must face ±Y within antipodal_deg and most of their
+       normals within contact_cone_deg. A concave wall meets a flat pad at the footprint's edges,
+       so the first contacts alone would judge the wall by one edge when the hand is off-centre.
+    4. The hand centred between the walls where the free range allows; the palm must stay free.
+    """
+    groups = len(axes)
+    clr = geo.clearance
+    hx0 = geo.half_x - clr
+    f0 = geo.finger_bands[0][1] - clr
+    split = _first_gaps(pts, groups, geo, cfg)
+    ok_g = np.isfinite(split)
+    sp = np.where(ok_g, split, -np.inf).astype(np.float32)
+
+    # 2. the shift along X with the widest clearance gap; shifts ordered by |u| so ties keep the least
+    k = int(round(_X_SEARCH / _X_STEP))
+    us = (np.arange(1, 2 * k + 2) // 2 * np.where(np.arange(2 * k + 1) % 2, -1, 1) * _X_STEP).astype(np.float32)
+    col = ok_g[pts.grp] & (pts.z >= geo.tip_z - clr) & (pts.z <= geo.palm_z) & (np.abs(pts.x) <= hx0 + _X_SEARCH + clr)
+    cg, cx, cy = pts.grp[col], pts.x[col], pts.y[col]
+    d = np.abs(cx[:, None] - us[None, :]) - np.float32(hx0)  # (m, shifts) outside the finger's side
+    e = np.where(d <= 0.0, np.float32(clr), np.sqrt(np.maximum(np.float32(clr * clr) - d * d, 0.0)))
+    touch = d < clr
+    near = cy < sp[cg]
+    a = np.where(touch & near[:, None], cy[:, None] + e, -np.inf).astype(np.float32)
+    b = np.where(touch & ~near[:, None], cy[:, None] - e, np.inf).astype(np.float32)
+    big_a = _reduce_groups(np.maximum, a, cg, groups, -np.inf)
+    big_b = _reduce_groups(np.minimum, b, cg, groups, np.inf)
+    gap = big_b - big_a
+    best = np.argmax(gap, axis=1)
+    rows = np.arange(groups)
+    widest = gap[rows, best]
+    fit = ok_g & (widest >= 2.0 * f0)
+    # of a sample's orientations, those that open (nearly) the widest gap: the hand enters along
+    # the opening's axis, not slanted across it where the wall wraps further round the fingers
+    top = np.full(int(owner.max()) + 1 if groups else 0, -np.inf, np.float32)
+    np.maximum.at(top, owner[fit], widest[fit])
+    fit &= widest >= top[owner] - _GAP_TOL
+    rows = rows[fit]
+    u = us[best[fit]].astype(float)
+    c_lo = big_a[rows, best[fit]].astype(float) + f0
+    c_hi = big_b[rows, best[fit]].astype(float) - f0
+    n = len(rows)
+
+    # 3. the walls at pad height over the footprint of the shifted hand
+    sel = np.full(groups, n, dtype=np.int64)
+    sel[rows] = np.arange(n)
+    j = sel[pts.grp]
+    ue = np.append(u, np.inf).astype(np.float32)
+    fp = (j < n) & (pts.z >= geo.pad_band[0]) & (pts.z <= geo.pad_band[1])
+    fp &= np.abs(pts.x - ue[np.minimum(j, n)]) <= hx0
+    j, xf, yf, zf, pt = j[fp], pts.x[fp] - ue[j[fp]], pts.y[fp], pts.z[fp], pts.pt[fp]
+    far = yf >= sp[rows][j] if n else np.zeros(0, bool)
+    v = np.where(far, -yf, yf).astype(float)  # distance towards the fingers: the front is the max
+    nr = ~far
+    lo = _reduce_groups(np.maximum, v[nr], j[nr], n, -np.inf)
+    hi = -_reduce_groups(np.maximum, v[far], j[far], n, -np.inf)
+    cell = max(cfg.voxel, _BIN)
+    depth = cell + cfg.contact_tol
+    ncx = int(np.ceil(2.0 * hx0 / cell)) + 1
+    ncz = int(np.ceil((geo.pad_band[1] - geo.pad_band[0]) / cell)) + 1
+    cx_i = np.clip(((xf + hx0) / cell).astype(np.int64), 0, ncx - 1)
+    cz_i = np.clip(((zf - geo.pad_band[0]) / cell).astype(np.int64), 0, ncz - 1)
+    key = ((j * 2 + far) * ncx + cx_i) * ncz + cz_i
+    front = np.full(n * 2 * ncx * ncz, -np.inf)
+    np.maximum.at(front, key, v)
+    edge = np.where(far, -hi[j], lo[j])
+    region = (v >= front[key] - cfg.contact_tol) & (v >= edge - depth)
+    ymat = axes[rows, 1]
+    cos_a = np.cos(np.deg2rad(cfg.antipodal_deg))
+    cos_c = np.cos(np.deg2rad(cfg.contact_cone_deg))
+    good = np.isfinite(lo) & np.isfinite(hi)
+    axis = np.zeros((n, 3))
+    for side in (False, True):  # near wall: normals along +Y; far wall: along −Y
+        at = np.flatnonzero(region & (far == side))
+        ja, nf = j[at], nrm[pt[at]].astype(float)
+        sgn = -1.0 if side else 1.0
+        facing = sgn * np.einsum("ni,ni->n", nf, ymat[ja]) >= cos_c
+        cnt = np.bincount(ja, minlength=n)
+        good &= (cnt > 0) & (2 * np.bincount(ja, facing, minlength=n) >= cnt)
+        jf, nf = ja[facing], nf[facing]
+        mean = np.stack([np.bincount(jf, nf[:, i], minlength=n) for i in range(3)], axis=1).astype(float)
+        mean *= sgn / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
+        good &= np.einsum("ni,ni->n", mean, ymat) >= cos_a
+        axis += mean
+
+    # 4. centred between the walls within the free range; the palm free
+    good &= np.isfinite(lo) & np.isfinite(hi)
+    lo, hi = np.where(good, lo, 0.0), np.where(good, hi, 0.0)
+    mid = (lo + hi) / 2.0
+    centre = np.clip(mid, c_lo, c_hi)
+    width = hi - lo
+    palm = pts.z >= geo.palm_z - clr
+    jp = sel[pts.grp[palm]]
+    ok_p = jp < n
+    jp = jp[ok_p]
+    ce = centre[jp] if n else np.zeros(0)
+    hit = (np.abs(pts.x[palm][ok_p] - u[jp]) <= geo.palm_half[0]) & (np.abs(pts.y[palm][ok_p] - ce) <= geo.palm_half[1])
+    palm_free = np.bincount(jp[hit], minlength=n) == 0
+    reach = float(geo.placements.max()) + geo.max_width  # what the gate in _inner_gate allows
+    valid = good & palm_free & (width <= geo.max_width) & (hi <= reach)
+    return _Found(
+        group=rows[valid],
+        axis=axis[valid] / np.maximum(np.linalg.norm(axis[valid], axis=1, keepdims=True), 1e-12),
+        centre=centre[valid],
+        depth=np.zeros(int(valid.sum())),
+        width=width[valid],
+        off_centre=np.abs(centre - mid)[valid],
+        gpd_off_centre=np.abs((c_lo + c_hi) / 2.0 - mid)[valid],
+        shift_x=u[valid],
+    )
+
+
 def _inner_gate(loc: F32, geo: _ModeGeometry) -> NDArray[np.bool_]:
     """Per sample (loc: (s, 3, n) the cloud in each sample's basis): can an inner grasp exist at all?
 
@@ -549,7 +777,7 @@ def _inner_gate(loc: F32, geo: _ModeGeometry) -> NDArray[np.bool_]:
     if not geo.pad_band[0] <= 0.0 <= geo.pad_band[1]:
         return np.ones(s, bool)  # the sample is not a wall point: no cheap bound, search them all
     zmax = max(abs(geo.pad_band[0]), abs(geo.pad_band[1])) + 1e-4
-    r2 = geo.half_x**2 + zmax**2
+    r2 = (geo.half_x + _X_SEARCH) ** 2 + zmax**2
     e_lo = 2.0 * geo.finger_bands[0][1] - 1e-4
     e_hi = float(geo.placements.max()) + geo.max_width + 1e-4
     a, b, e = loc[:, 0], loc[:, 1], loc[:, 2]
@@ -623,25 +851,30 @@ def search_candidates(
             else:
                 gs = np.repeat(smp[_inner_gate(loc, g)], len(rot))
                 axes = np.einsum("kij,sjl->skil", rot, basis[gs[:: len(rot)]]).reshape(-1, 3, 3)
-                f1 = _search(_group_points(p1, centres[gs], axes, g), axes, nrm32, g, config)
+                f1 = _search_inner(_inner_points(p1, centres[gs], axes, g, config), axes, nrm32, g, config, owner=gs)
             # pass 2: turn each hand so its closing axis is the contacts' antipodal axis, search again
             refined = _align_y(axes[f1.group], f1.axis)
             gs = gs[f1.group]
-            f2 = _search(_group_points(p1, centres[gs], refined, g), refined, nrm32, g, config)
+            if g.mode == "outer":
+                f2 = _search(_group_points(p1, centres[gs], refined, g), refined, nrm32, g, config)
+            else:
+                pts_in = _inner_points(p1, centres[gs], refined, g, config)
+                f2 = _search_inner(pts_in, refined, nrm32, g, config, owner=gs)
             found[g.mode].append(
                 (gs[f2.group], refined[f2.group], f2.centre, f2.depth, f2.width, f2.off_centre,
-                 f2.gpd_off_centre)
+                 f2.gpd_off_centre, f2.shift_x)
             )
 
     cands: list[Candidate] = []
     off_c: list[float] = []
     gpd_c: list[float] = []
     for g in geos:
-        smp_f, axes_f, centre, depth, width, off_cen, gpd_cen = (
+        smp_f, axes_f, centre, depth, width, off_cen, gpd_cen, shift_x = (
             np.concatenate(col) for col in zip(*found[g.mode], strict=True)
         )
         rot_obj = np.transpose(axes_f, (0, 2, 1))  # columns: g_ref axes in the object frame
-        origin = centres[smp_f] + centre[:, None] * axes_f[:, 1] - depth[:, None] * axes_f[:, 2]
+        origin = (centres[smp_f] + shift_x[:, None] * axes_f[:, 0] + centre[:, None] * axes_f[:, 1]
+                  - depth[:, None] * axes_f[:, 2])
         keep = _dedup(origin, axes_f, config)
         cands.extend(_make(g.mode, rot_obj[keep], origin[keep], width[keep], centres[smp_f[keep]]))
         off_c.extend(off_cen[keep].tolist())

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from pbss_engine.demo import demo_mesh
 from pbss_engine.errors import ConfigError, InputError
 from pbss_engine.gripper import Gripper, load_gripper
 from pbss_engine.mesh import load_mesh
@@ -29,6 +30,7 @@ BOX = (0.05, 0.03, 0.04)
 SPHERE_R = 0.03
 TUBE = (0.03, 0.04, 0.03)  # inner radius, outer radius, height [m]
 TORUS = (0.035, 0.01)  # major, minor radius [m]: a 50 mm hole, 20 mm deep
+MUG = (0.023, 0.028, 0.07)  # demo_mesh(): wall inner, outer radius, height [m]; bottom and handle below
 
 
 @cache
@@ -48,10 +50,13 @@ def candidates(shape: str, grip: str = "franka_hand", mode: str = "both") -> tup
         "sphere": lambda: trimesh.creation.icosphere(subdivisions=4, radius=SPHERE_R),
         "tube": tube_mesh,
         "torus": lambda: trimesh.creation.torus(major_radius=TORUS[0], minor_radius=TORUS[1]),
+        "mug": demo_mesh,
     }[shape]()
-    # the torus's hole wall is a small part of its surface: more samples to find it
-    n = 500 if shape == "torus" else 200
-    cfg = SamplerConfig(num_samples=n, grasp_mode=mode, seed=3)  # type: ignore[arg-type]
+    if shape == "mug":  # default settings: what users of the demo see
+        cfg = SamplerConfig(grasp_mode=mode)  # type: ignore[arg-type]
+    else:  # the torus's hole wall is a small part of its surface: more samples to find it
+        n = 500 if shape == "torus" else 200
+        cfg = SamplerConfig(num_samples=n, grasp_mode=mode, seed=3)  # type: ignore[arg-type]
     return tuple(sample_candidates(mesh, gripper(grip).geometry, cfg))
 
 
@@ -108,12 +113,11 @@ def test_tube_has_inner_candidates_within_the_stroke() -> None:
 
 
 def test_torus_has_inner_candidates_through_the_hole() -> None:
-    """A 50 mm hole takes the closed franka fingers (40 mm with clearance) with ~2 mm to spare.
-
-    Few survive (4 of 500 samples): at 3 mm voxels the 1 mm contact band on the concave wall often
-    holds one pad edge only, and the one-sided mean normal (27° off Y) fails the antipodal test."""
+    """A 50 mm hole takes the closed franka fingers (21 x 38 mm, 43.4 mm across the corners) with
+    ~3 mm to spare. The hole's wall is saddle-shaped (concave round the hole, convex along its
+    axis), so only hands near its waist see both walls face them within the antipodal cone."""
     inner = candidates("torus", mode="inner")
-    assert len(inner) >= 3
+    assert len(inner) >= 10
     hand = gripper().geometry
     for c in inner:
         assert 2 * hand.finger_width < c.width <= 2 * (TORUS[0] - TORUS[1]) + 1e-3
@@ -123,8 +127,44 @@ def test_torus_has_inner_candidates_through_the_hole() -> None:
     assert depths[worst] <= 1e-3, (worst, depths[worst])
 
 
+@pytest.mark.parametrize("grip", ["franka_hand", "robotiq_2f85"])
+def test_mug_has_inner_candidates_in_its_mouth(grip: str) -> None:
+    """The demo mug's 46 mm mouth takes the closed franka fingers (21 x 38 mm: 43.4 mm across
+    the corners, 45.4 mm with the 1 mm clearance) on the chord through its axis only; the palm
+    must stay above the rim, so the pads reach at most ~37 mm (franka) below it."""
+    inner = candidates("mug", grip, mode="inner")
+    assert len(inner) >= 50, len(inner)
+    hand = gripper(grip).geometry
+    rim = MUG[2] / 2
+    chord = 2 * np.sqrt(MUG[0] ** 2 - (hand.hand_height / 2) ** 2)  # where the finger's edges meet the wall
+    for c in inner:
+        assert c.width == pytest.approx(chord, abs=2e-3), c.id
+        assert axes(c)[2, 2] > 0.99, c.id  # in from above, along the mug's axis
+        assert c.gripper_in_object.pos[2] + hand.palm_z > rim, c.id  # the palm above the rim
+    rng = np.random.default_rng(0)
+    pick = rng.choice(len(inner), size=min(40, len(inner)), replace=False)
+    depths = {inner[i].id: max_penetration("mug", grip, inner[i]) for i in pick}
+    worst = max(depths, key=lambda k: depths[k])
+    assert depths[worst] <= 1e-3, (worst, depths[worst])
+
+
 # ---------------------------------------------------------------------------------------------
 # Independent route: pose the gripper's MuJoCo model around the object, look for penetration
+
+
+def _ring(body: mujoco.MjsBody, r_in: float, r_out: float, h: float, n: int = 48) -> None:
+    """A tube wall as n box segments (convex pieces, analytic), axis z, centred at the origin."""
+    half_t = (r_out - r_in) / 2
+    r_mid = (r_in + r_out) / 2
+    half_len = r_out * np.tan(np.pi / n)
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        body.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[half_t, half_len, h / 2],
+            pos=[r_mid * np.cos(a), r_mid * np.sin(a), 0.0],
+            quat=[np.cos(a / 2), 0, 0, np.sin(a / 2)],
+        )
 
 
 def _object_geoms(shape: str, body: mujoco.MjsBody) -> None:
@@ -141,20 +181,13 @@ def _object_geoms(shape: str, body: mujoco.MjsBody) -> None:
                 type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[small, 0, 0],
                 fromto=[big * np.cos(a0), big * np.sin(a0), 0.0, big * np.cos(a1), big * np.sin(a1), 0.0],
             )
-    else:  # the tube as 48 box segments (convex pieces, analytic)
-        r_in, r_out, h = TUBE
-        n = 48
-        half_t = (r_out - r_in) / 2
-        r_mid = (r_in + r_out) / 2
-        half_len = r_out * np.tan(np.pi / n)
-        for i in range(n):
-            a = 2 * np.pi * i / n
-            body.add_geom(
-                type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[half_t, half_len, h / 2],
-                pos=[r_mid * np.cos(a), r_mid * np.sin(a), 0.0],
-                quat=[np.cos(a / 2), 0, 0, np.sin(a / 2)],
-            )
+    elif shape == "mug":  # demo_mesh(): the wall as box segments, the bottom disk, the handle
+        r_in, r_out, h = MUG
+        _ring(body, r_in, r_out, h)
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r_out, 0.003, 0], pos=[0, 0, -0.032])
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.003, 0.006, 0.0225], pos=[0.034, 0, 0])
+    else:
+        _ring(body, *TUBE)
 
 
 def _finger_qpos(m: mujoco.MjModel, name: str, per_finger: float) -> dict[str, float]:
