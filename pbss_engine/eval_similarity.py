@@ -239,7 +239,7 @@ def analytic_grasps(
     hx = pad_half_width if pad_half_width is not None else 0.5 * hand.hand_height
     fits = hand.max_opening - 2.0 * clearance
     ex, ey, ez = np.eye(3)
-    poses: list[tuple[str, Pose]] = []
+    poses: list[tuple[str, Pose, float]] = []
 
     def across(width: float) -> bool:
         return hand.min_opening < width <= fits
@@ -262,22 +262,22 @@ def analytic_grasps(
                     s = _centre_depth(-d[b] / 2, d[b] / 2, hand, clearance)
                     for t in _spread(d[c] / 2, hx, positions):
                         centre = sign * s * axes[b] + t * axes[c]
-                        poses.append(("outer", _frame(centre, -sign * axes[b], axes[a])))
+                        poses.append(("outer", _frame(centre, -sign * axes[b], axes[a]), d[a]))
     elif shape.kind == "cylinder":
         r, h = d
         if across(2 * r):
             s = _centre_depth(-r, r, hand, clearance)
             for u in ring_dirs(angles, True):
                 for t in _spread(h / 2, hx, positions):
-                    poses.append(("outer", _frame(s * u + t * ez, -u, np.cross(ez, u))))
+                    poses.append(("outer", _frame(s * u + t * ez, -u, np.cross(ez, u)), 2 * r))
             s = _centre_depth(-h / 2, h / 2, hand, clearance)
             for sign in (1.0, -1.0):
                 for u in ring_dirs(angles // 2, False):
-                    poses.append(("outer", _frame(sign * s * ez, -sign * ez, u)))
+                    poses.append(("outer", _frame(sign * s * ez, -sign * ez, u), 2 * r))
         if across(h):
             s = _centre_depth(-r, r, hand, clearance)
             for u in ring_dirs(angles, True):
-                poses.append(("outer", _frame(s * u, -u, ez)))
+                poses.append(("outer", _frame(s * u, -u, ez), h))
     else:
         r_in, r_out, h = d
         s = _centre_depth(-h / 2, h / 2, hand, clearance)
@@ -286,39 +286,24 @@ def analytic_grasps(
             mid = 0.5 * (r_out + np.sqrt(max(r_in**2 - hx**2, 0.0)))
             for u in ring_dirs(angles, True):
                 for sign in (1.0, -1.0):
-                    poses.append(("outer", _frame(mid * u + sign * s * ez, -sign * ez, u)))
+                    poses.append(("outer", _frame(mid * u + sign * s * ez, -sign * ez, u), r_out - r_in))
         if across(2 * r_out):
             side = _centre_depth(-r_out, r_out, hand, clearance)
             for u in ring_dirs(angles, True):
                 for t in _spread(h / 2, hx, positions):
-                    poses.append(("outer", _frame(side * u + t * ez, -u, np.cross(ez, u))))
+                    poses.append(("outer", _frame(side * u + t * ez, -u, np.cross(ez, u)), 2 * r_out))
             for sign in (1.0, -1.0):
                 for u in ring_dirs(angles // 2, False):
-                    poses.append(("outer", _frame(sign * s * ez, -sign * ez, u)))
+                    poses.append(("outer", _frame(sign * s * ez, -sign * ez, u), 2 * r_out))
         closed = hand.min_opening + 2.0 * hand.finger_width + 2.0 * clearance
         if closed < 2 * r_in <= hand.max_opening + 2.0 * hand.finger_width:
             for sign in (1.0, -1.0):
                 for u in ring_dirs(angles // 2, False):
-                    poses.append(("inner", _frame(sign * s * ez, -sign * ez, u)))
+                    poses.append(("inner", _frame(sign * s * ez, -sign * ez, u), 2 * r_in))
     out = []
-    for i, (mode, gio) in enumerate(poses):
-        width = _width(shape, mode, gio)
-        out.append(Grasp(f"ref{i:04d}", "reference", mode, 1.0, width, gio.inverse()))
+    for i, (mode, gio, width) in enumerate(poses):
+        out.append(Grasp(f"ref{i:04d}", "reference", mode, 1.0, float(width), gio.inverse()))
     return out
-
-
-def _width(shape: Shape, mode: str, gio: Pose) -> float:
-    """Object extent between the pads along the closing axis (inner: between the walls)."""
-    y = np.asarray(Pose.from_arrays([0, 0, 0], gio.quat).apply([0.0, 1.0, 0.0]))
-    d = shape.dims
-    if shape.kind == "box":
-        return float(d[int(np.argmax(np.abs(y)))])
-    if shape.kind == "cylinder":
-        return float(d[1] if abs(y[2]) > 0.5 else 2 * d[0])
-    if mode == "inner":
-        return float(2 * d[0])
-    radial = np.asarray(gio.pos)[:2]
-    return float(d[1] - d[0] if np.linalg.norm(radial) > 1e-9 else 2 * d[1])
 
 
 def reference_set(shape: Shape, hand: HandGeometry, *, gripper: str, pad_half_width: float | None = None) -> GraspSet:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -142,8 +143,6 @@ def evaluate_run(
     robust_max: at most this many good grasps (a seeded sample) are re-simulated; 0 = all.
     workers: threads for the robustness trials; 0 = the run's own count.
     """
-    import os
-
     from pbss_engine.config import RunConfig, from_dict
     from pbss_engine.gripper import load_gripper
     from pbss_engine.mesh import load_mesh

@@ -1,0 +1,214 @@
+"""The paper's Table 1 and key figures, measured here, side by side with the published numbers.
+
+EGAD objects (``../shared/data/egad_eval``) with ``franka_hand``, EGAD-style scaling, the default
+config and every core: first CoACD for each object (cached in the user cache, reported apart), then
+timed runs, then ``pbss eval`` on them: off-centring of every kept grasp and robustness of a seeded
+sample of good grasps. EGAD objects have no hand-made references, so similarity is measured on
+analytic shapes (box, cylinder, ring) run through the same pipeline against their analytic
+reference sets, and labelled as such.
+
+    python benchmarks/paper_table.py [--objects A0 B2 C4 D1 E3 G2] [--robust-max 100] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pbss_engine.config import RunConfig, load_config
+from pbss_engine.eval_similarity import parse_shape, shape_mesh
+from pbss_engine.evaluate import ObjectEval, evaluate_run, report_dict, write_report
+from pbss_engine.gripper import load_gripper
+from pbss_engine.pipeline import prepare_object, run_pipeline, versions
+from pbss_engine.scene import prepare_scene
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "egad_eval"
+OBJECTS = ("A0", "B2", "C4", "D1", "E3", "G2")
+SHAPES = ("box:0.05x0.04x0.06", "cylinder:0.025x0.07", "ring:0.02x0.03x0.03")
+
+# as published (paper: 16 threads); the second method is the one the paper compares against
+PAPER = {
+    "time_per_grasp_s": (0.1487, 16, 2.6372, "MultiGripperGrasp"),
+    "off_centring_mm": (4.402, None, 4.574, "compared method"),
+    "similarity": (0.8088, None, 0.7385, "compared method"),
+}
+GOALS = {"time_per_grasp_s": "<= 0.02 on 2 cores", "off_centring_mm": "<= 2", "similarity": ">= 0.90 (analytic)",
+         "robustness": ">= 95 %"}
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def fmt(v: float | None, spec: str) -> str:
+    return "-" if v is None or not np.isfinite(v) else format(v, spec)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--objects", nargs="+", default=list(OBJECTS))
+    ap.add_argument("--shapes", nargs="*", default=list(SHAPES), help="analytic shapes for similarity")
+    ap.add_argument("--gripper", default="franka_hand")
+    ap.add_argument("--robust-max", type=int, default=100, help="good grasps re-simulated per object")
+    ap.add_argument("--workers", type=int, default=0, help="0 = every core")
+    ap.add_argument("--out", type=Path, default=None, help="keep runs and reports here (default: a temp folder)")
+    args = ap.parse_args()
+
+    if not DATA.is_dir():
+        print(f"EGAD meshes not found at {DATA.resolve()}: this benchmark needs ../shared/data/egad_eval", file=sys.stderr)
+        return 2
+    missing = [o for o in args.objects if not (DATA / f"{o}.obj").is_file()]
+    if missing:
+        print(f"EGAD objects {missing} not in {DATA.resolve()}: choose among "
+              f"{' '.join(sorted(p.stem for p in DATA.glob('*.obj')))}", file=sys.stderr)
+        return 2
+    work = args.out or Path(tempfile.mkdtemp(prefix="pbss_paper_table_"))
+    work.mkdir(parents=True, exist_ok=True)
+    cores = os.cpu_count() or 1
+    workers = args.workers or cores
+    t_all = time.perf_counter()
+    load_start = os.getloadavg()
+    gripper = load_gripper(args.gripper)
+
+    shape_files = {}
+    for spec in args.shapes:
+        shape = parse_shape(spec)
+        p = work / "shapes" / f"{shape.kind}.obj"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        shape_mesh(shape).export(p)
+        shape_files[spec] = p
+
+    def config(mesh: Path, fit: bool) -> RunConfig:
+        return load_config(None, {"object": str(mesh), "gripper": args.gripper, "fit_to_gripper": fit,
+                                  "workers": workers})
+
+    jobs = [(o, config(DATA / f"{o}.obj", True)) for o in args.objects]
+    jobs += [(spec, config(p, False)) for spec, p in shape_files.items()]
+
+    # 1. CoACD (cached per mesh in the user cache; reported apart, as the paper does)
+    coacd: dict[str, tuple[float, bool]] = {}
+    t0 = time.perf_counter()
+    for name, cfg in jobs:
+        obj = prepare_object(cfg, gripper)
+        scene = prepare_scene(obj, gripper, physics=cfg.physics, decomposition=cfg.decomposition)
+        coacd[name] = (scene.decomposition_seconds, scene.decomposition_cached)
+    t_coacd = time.perf_counter() - t0
+
+    # 2. timed runs
+    t0 = time.perf_counter()
+    folders = {}
+    cpu_s: dict[str, float] = {}  # process CPU time of each run, every thread: robust to a shared machine
+    for name, cfg in jobs:
+        folder = work / "runs" / name.replace(":", "_")
+        c0 = time.process_time()
+        run_pipeline(cfg, out=folder, force=True)
+        cpu_s[name] = time.process_time() - c0
+        folders[name] = folder
+    t_runs = time.perf_counter() - t0
+
+    # 3. evaluation
+    t0 = time.perf_counter()
+    egad: list[ObjectEval] = [evaluate_run(folders[o], robust_max=args.robust_max, workers=workers, name=o)
+                              for o in args.objects]
+    shapes: list[ObjectEval] = [evaluate_run(folders[s], reference=s, robust=False, name=s) for s in args.shapes]
+    write_report(work / "report_egad", egad)
+    write_report(work / "report_analytic", shapes)
+    t_eval = time.perf_counter() - t0
+    de = report_dict(egad)
+    ds = report_dict(shapes)
+
+    v = versions()
+    print(f"PBSS paper table - {datetime.date.today().isoformat()}")
+    print(f"machine: {cpu_name()}, {cores} cores ({workers} workers), {platform.platform()}")
+    print(f"versions: pbss {v['pbss']}, mujoco {v['mujoco']}, coacd {v['coacd']}, python {v['python']}")
+    print(f"gripper {gripper.name}; EGAD objects {' '.join(args.objects)} (fit to the opening); default config")
+    load_end = os.getloadavg()
+    print(f"load average (1/5/15 min) at start {' '.join(f'{x:.2f}' for x in load_start)}, at end "
+          f"{' '.join(f'{x:.2f}' for x in load_end)}: above {cores} the cores were shared and wall times inflate")
+    print()
+    print("Table 1 (measured here): time from sampling start to the end of validation per valid grasp")
+    hdr = (f"{'object':22s} {'cand.':>6s} {'valid':>6s} {'sampling':>9s} {'scene':>7s} {'simul.':>8s} "
+           f"{'s/grasp':>8s} {'core-s/gr':>9s} {'CPU-s/gr':>9s} {'CoACD s':>8s}")
+    print(hdr)
+    print("-" * len(hdr))
+    for name, folder in folders.items():
+        e = next(x for x in egad + shapes if x.name == name)
+        t = e.timing
+        cand = json.loads((folder / "run.json").read_text())["candidates"]
+        ca, cached = coacd[name]
+        print(f"{name:22s} {cand:6d} {t.valid:6d} {t.stages['sampling']:9.2f} {t.stages['scene'] - t.stages['decomposition']:7.2f} "
+              f"{t.stages['simulation']:8.2f} {fmt(t.per_valid_grasp, '8.4f')} {fmt(t.core_seconds_per_valid_grasp, '9.4f')} "
+              f"{fmt(cpu_s[name] / t.valid if t.valid else None, '9.4f')} {ca:7.1f}{'*' if cached else ' '}")
+    tp = de["time_per_grasp_s"]["overall"]
+    egad_cpu = sum(cpu_s[o] for o in args.objects) / tp["valid_grasps"] if tp["valid_grasps"] else None
+    print(f"{'EGAD overall':22s} {'':6s} {tp['valid_grasps']:6d} {'':9s} {'':7s} {'':8s} "
+          f"{fmt(tp['per_valid_grasp'], '8.4f')} {fmt(tp['core_seconds_per_valid_grasp'], '9.4f')} {fmt(egad_cpu, '9.4f')}")
+    print("s/grasp: wall seconds (sampling + scene - CoACD + simulation) / valid grasps (Table 1); core-s/gr: x workers;")
+    print("CPU-s/gr: the process's CPU time over the whole run (every stage, every thread) / valid grasps;")
+    print("* CoACD result from the cache: the seconds are those of its first run")
+    print()
+
+    oc = de["off_centring_mm"]
+    rb = de["robustness"]
+    sim = ds["similarity"]
+    print("Key figures: ours (measured here) vs the paper (published)")
+    hdr = f"{'figure':34s} {'ours':>10s} {'ours/core':>10s} {'paper':>9s} {'paper/thr':>10s} {'other':>9s}  {'other method':18s} goal"
+    print(hdr)
+    print("-" * len(hdr))
+    pt, pthr, other, oname = PAPER["time_per_grasp_s"]
+    print(f"{'time per valid grasp [s]':34s} {fmt(tp['per_valid_grasp'], '10.4f')} {fmt(tp['core_seconds_per_valid_grasp'], '10.4f')} "
+          f"{pt:9.4f} {pt * pthr:10.4f} {other:9.4f}  {oname:18s} {GOALS['time_per_grasp_s']}")
+    p, _, other, oname = PAPER["off_centring_mm"]
+    print(f"{'off-centring, mean [mm]':34s} {fmt(oc['overall']['mean'], '10.3f')} {'':>10s} {p:9.3f} {'':>10s} {other:9.3f}  "
+          f"{oname:18s} {GOALS['off_centring_mm']}")
+    p, _, other, oname = PAPER["similarity"]
+    print(f"{'similarity (analytic shapes)':34s} {fmt(sim['overall']['mean_of_objects'], '10.4f')} {'':>10s} {p:9.4f} {'':>10s} "
+          f"{other:9.4f}  {oname:18s} {GOALS['similarity']}")
+    frac = rb["overall"]["fraction"]
+    print(f"{'good grasps surviving perturbations':34s} {fmt(None if frac is None else 100 * frac, '9.1f')}% {'':>10s} {'-':>9s} "
+          f"{'':>10s} {'-':>9s}  {'':18s} {GOALS['robustness']}")
+    print(f"{'CPU time per valid grasp [core-s]':34s} {fmt(egad_cpu, '10.4f')} {'':>10s} {'':>9s} {pt * pthr:10.4f}")
+    print("paper: PBSS-GPD on 16 threads (per thread = x16); other: the method the paper compares against")
+    print()
+    print("Off-centring per object [mm] (all kept grasps)")
+    print(f"{'object':10s} {'grasps':>7s} {'mean':>7s} {'median':>7s} {'q3':>7s} {'p90':>7s} {'max':>7s}")
+    for name, o in oc["objects"].items():
+        print(f"{name:10s} {o['n']:7d} {fmt(o['mean'], '7.3f')} {fmt(o['median'], '7.3f')} {fmt(o['q3'], '7.3f')} "
+              f"{fmt(o['p90'], '7.3f')} {fmt(o['max'], '7.3f')}")
+    print()
+    names = rb["perturbations"]
+    print(f"Robustness: fraction of good grasps (<= {args.robust_max} per object) still held")
+    print(f"{'object':10s} {'grasps':>7s} " + " ".join(f"{n:>17s}" for n in names) + f" {'all':>7s}")
+    for name, r in list(rb["objects"].items()) + [("overall", rb["overall"])]:
+        print(f"{name:10s} {r['grasps']:7d} " + " ".join(fmt(r["per_perturbation"].get(n), "17.3f") for n in names)
+              + f" {fmt(r['fraction'], '7.3f')}")
+    print()
+    print("Similarity to analytic references (Eq. 6, per reference the best grasp of the run)")
+    print(f"{'shape':28s} {'refs':>5s} {'grasps':>7s} {'mean':>7s} {'min':>7s}")
+    for e in shapes:
+        s = e.similarity
+        assert s is not None
+        print(f"{e.name:28s} {len(s.reference_ids):5d} {len(e.grasps):7d} {s.mean:7.4f} {fmt(float(s.best.min()) if s.best.size else None, '7.4f')}")
+    print()
+    print(f"wall time: CoACD {t_coacd:.1f} s, runs {t_runs:.1f} s, eval {t_eval:.1f} s, total {time.perf_counter() - t_all:.1f} s")
+    print(f"reports: {work / 'report_egad' / 'report.md'}, {work / 'report_analytic' / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
