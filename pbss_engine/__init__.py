@@ -8,24 +8,69 @@ trajectories), ``metric`` (trajectories → scores and outcomes), ``export`` (XM
 
 __version__ = "0.1.0"
 
-from pbss_engine.config import RunConfig, load_config
-from pbss_engine.errors import ConfigError, GripperError, InputError, MeshError, PbssError
-from pbss_engine.export import Grasp, GraspSet, read_grasps_xml, write_grasps_xml
-from pbss_engine.gripper import Gripper, HandGeometry, gripper_names, load_gripper
-from pbss_engine.mesh import MATERIALS, DecompositionConfig, ObjectMesh, decompose, load_mesh
-from pbss_engine.metric import MetricConfig, Outcome, Score, score_poses
-from pbss_engine.pipeline import (
-    CandidateResult,
-    RunObserver,
-    load_run,
-    rescore_run,
-    run_pipeline,
-    score_candidates,
-)
-from pbss_engine.sampling import Candidate, SamplerConfig, load_candidates, sample_candidates, save_candidates
-from pbss_engine.scene import PhysicsConfig, Scene, load_scene, prepare_scene
-from pbss_engine.transforms import Pose
-from pbss_engine.trial import GRAVITY_SETS, Trajectory, TrialConfig, TrialRunner
+_LAZY = {
+    "CandidateResult": "pbss_engine.pipeline",
+    "RunObserver": "pbss_engine.pipeline",
+    "load_run": "pbss_engine.pipeline",
+    "rescore_run": "pbss_engine.pipeline",
+    "run_pipeline": "pbss_engine.pipeline",
+    "score_candidates": "pbss_engine.pipeline",
+    "Candidate": "pbss_engine.sampling",
+    "ConfigError": "pbss_engine.errors",
+    "DecompositionConfig": "pbss_engine.mesh",
+    "GRAVITY_SETS": "pbss_engine.trial",
+    "Grasp": "pbss_engine.export",
+    "GraspSet": "pbss_engine.export",
+    "Gripper": "pbss_engine.gripper",
+    "GripperError": "pbss_engine.errors",
+    "HandGeometry": "pbss_engine.gripper",
+    "InputError": "pbss_engine.errors",
+    "MATERIALS": "pbss_engine.mesh",
+    "MeshError": "pbss_engine.errors",
+    "MetricConfig": "pbss_engine.metric",
+    "ObjectMesh": "pbss_engine.mesh",
+    "Outcome": "pbss_engine.metric",
+    "PbssError": "pbss_engine.errors",
+    "PhysicsConfig": "pbss_engine.scene",
+    "Pose": "pbss_engine.transforms",
+    "RunConfig": "pbss_engine.config",
+    "SamplerConfig": "pbss_engine.sampling",
+    "Scene": "pbss_engine.scene",
+    "Score": "pbss_engine.metric",
+    "Trajectory": "pbss_engine.trial",
+    "TrialConfig": "pbss_engine.trial",
+    "TrialRunner": "pbss_engine.trial",
+    "decompose": "pbss_engine.mesh",
+    "gripper_names": "pbss_engine.gripper",
+    "load_candidates": "pbss_engine.sampling",
+    "load_config": "pbss_engine.config",
+    "load_gripper": "pbss_engine.gripper",
+    "load_mesh": "pbss_engine.mesh",
+    "load_scene": "pbss_engine.scene",
+    "prepare_scene": "pbss_engine.scene",
+    "read_grasps_xml": "pbss_engine.export",
+    "sample_candidates": "pbss_engine.sampling",
+    "save_candidates": "pbss_engine.sampling",
+    "score_poses": "pbss_engine.metric",
+    "write_grasps_xml": "pbss_engine.export",
+}
+
+
+def __getattr__(name: str) -> object:
+    """Re-exports load on first use, so ``import pbss_engine.cli`` stays light and does not pick
+    MuJoCo's OpenGL backend before the CLI has set ``MUJOCO_GL``."""
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'pbss_engine' has no attribute '{name}'")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
+
 
 __all__ = [
     "GRAVITY_SETS",

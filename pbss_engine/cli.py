@@ -2,7 +2,7 @@
 
 Engine commands live here; the inspector (``pbss_viz``) adds its commands and run options as a
 plugin through the ``pbss.plugins`` entry point, so the engine never imports it. A plugin module
-may define ``add_commands(subparsers)``, ``add_run_options(parser)``, ``make_observer(args)``
+may define ``add_commands(subparsers)``, ``add_run_options(parser)``, ``make_observer(args, cfg)``
 and ``run_interactive(args, cfg) -> int``.
 """
 
@@ -240,7 +240,7 @@ class _ProgressBar:
 
 
 def cmd_run(args: argparse.Namespace, plugins: list[ModuleType]) -> int:
-    from pbss_engine.pipeline import run_pipeline
+    from pbss_engine.pipeline import FanoutObserver, run_pipeline
 
     cfg = _run_config(args)
     if cfg.mode == "interactive":
@@ -249,7 +249,7 @@ def cmd_run(args: argparse.Namespace, plugins: list[ModuleType]) -> int:
                 return int(plugin.run_interactive(args, cfg))
         raise PbssError("interactive mode needs the inspector: pip install -e '.[viz]'")
     observers = [o for p in plugins if hasattr(p, "make_observer") for o in [p.make_observer(args, cfg)] if o is not None]
-    observer = _Fanout(observers) if observers else None
+    observer = FanoutObserver(observers) if observers else None
     summary = run_pipeline(cfg, out=args.out, cache_dir=args.cache, observer=observer,
                            progress=_ProgressBar(not args.quiet), force=args.force)
     c = summary.counts
@@ -264,23 +264,6 @@ def cmd_run(args: argparse.Namespace, plugins: list[ModuleType]) -> int:
     )
     print(f"{summary.grasps} grasps -> {summary.out / 'grasps.xml'}")
     return 0
-
-
-class _Fanout:
-    def __init__(self, observers: list[Any]) -> None:
-        self.observers = observers
-
-    def on_start(self, *a: Any) -> None:
-        for o in self.observers:
-            o.on_start(*a)
-
-    def on_trial(self, *a: Any) -> None:
-        for o in self.observers:
-            o.on_trial(*a)
-
-    def on_end(self, *a: Any) -> None:
-        for o in self.observers:
-            o.on_end(*a)
 
 
 def metric_from_args(args: argparse.Namespace, base: Any) -> Any:
@@ -335,6 +318,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if sys.platform.startswith("linux"):
+        # offscreen rendering (videos, the inspector) needs the backend chosen before mujoco loads
+        os.environ.setdefault("MUJOCO_GL", "egl")
     plugins = _plugins()
     parser = build_parser(plugins)
     args = parser.parse_args(argv)
@@ -369,5 +355,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    os.environ.setdefault("MUJOCO_GL", "egl")
     sys.exit(main())

@@ -52,6 +52,25 @@ class RunObserver(Protocol):
 Progress = Callable[[int, int, dict[str, int], float], None]
 
 
+class FanoutObserver:
+    """Several run observers as one."""
+
+    def __init__(self, observers: Sequence[RunObserver]) -> None:
+        self.observers = list(observers)
+
+    def on_start(self, scene: Scene, candidates: Sequence[Candidate], cfg: RunConfig) -> None:
+        for o in self.observers:
+            o.on_start(scene, candidates, cfg)
+
+    def on_trial(self, candidate: Candidate, trajectories: Sequence[Trajectory], result: CandidateResult) -> None:
+        for o in self.observers:
+            o.on_trial(candidate, trajectories, result)
+
+    def on_end(self, summary: RunSummary) -> None:
+        for o in self.observers:
+            o.on_end(summary)
+
+
 @dataclass(frozen=True)
 class CandidateResult:
     """A candidate's scores per gravity direction and its summary (the worst direction)."""
@@ -248,6 +267,17 @@ def prepare_object(cfg: RunConfig, gripper: Gripper) -> ObjectMesh:
     return load_mesh(cfg.object, scale=cfg.scale, fit_opening=gripper.geometry.max_opening if cfg.fit_to_gripper else None)
 
 
+def run_candidates(cfg: RunConfig, obj: ObjectMesh, gripper: Gripper) -> list[Candidate]:
+    """The candidates a run of ``cfg`` validates: sampled with the run's seed, then, with
+    ``max_candidates``, a seeded random subset in sampling order."""
+    sampler = replace(cfg.sampler, seed=cfg.seed)
+    candidates = sample_candidates(obj.mesh, gripper.geometry, sampler, rng=np.random.default_rng(cfg.seed))
+    if cfg.max_candidates and len(candidates) > cfg.max_candidates:
+        pick = np.sort(np.random.default_rng(cfg.seed + 1).choice(len(candidates), cfg.max_candidates, replace=False))
+        candidates = [candidates[i] for i in pick]
+    return candidates
+
+
 def _check_out(out: Path, digest: str, force: bool) -> list[Path]:
     """Existing resumable parts of this config; refuses to mix runs."""
     if force and out.exists():
@@ -285,11 +315,7 @@ def run_pipeline(
     obj = prepare_object(cfg, gripper)
 
     t0 = time.perf_counter()
-    sampler = replace(cfg.sampler, seed=cfg.seed)
-    candidates = sample_candidates(obj.mesh, gripper.geometry, sampler, rng=np.random.default_rng(cfg.seed))
-    if cfg.max_candidates and len(candidates) > cfg.max_candidates:
-        pick = np.sort(np.random.default_rng(cfg.seed + 1).choice(len(candidates), cfg.max_candidates, replace=False))
-        candidates = [candidates[i] for i in pick]
+    candidates = run_candidates(cfg, obj, gripper)
     timings["sampling"] = time.perf_counter() - t0
     if not candidates:
         raise InputError(
@@ -367,8 +393,13 @@ def run_pipeline(
     # the paper's Table 1: from sampling start to the end of validation, per grasp above threshold
     pipeline_time = timings["sampling"] + timings["scene"] - timings["decomposition"] + timings["simulation"]
     timings["per_valid_grasp"] = pipeline_time / valid if valid else float("nan")
+    # the run carries its own copy of the scene, so it replays after the cache is cleared or moved
+    local = out / "scene"
+    shutil.rmtree(local, ignore_errors=True)
+    shutil.copytree(Path(scene.xml_path).parent, local)
     scene_info = {
-        "xml": scene.xml_path,
+        "xml": "scene/scene.xml",
+        "cache_xml": scene.xml_path,
         "hulls": scene.hulls,
         "mass_kg": scene.mass_kg,
         "cached": scene.cached,
@@ -414,6 +445,15 @@ class LoadedRun:
     run: dict[str, Any]
     candidates: list[Candidate]
     trajectories: list[Trajectory]
+
+    @property
+    def scene_xml(self) -> Path:
+        """The run's own copy of its scene MJCF (absolute path)."""
+        p = Path(self.run["scene"]["xml"])
+        p = p if p.is_absolute() else self.folder / p
+        if not p.is_file():
+            raise InputError(f"the scene of run '{self.folder}' is missing ({p}): re-run it with --force")
+        return p.resolve()
 
     @property
     def config(self) -> RunConfig:

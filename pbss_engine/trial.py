@@ -367,8 +367,13 @@ class TrialRunner:
             mujoco.mj_step(m, d)
             if step % c.qpos_every == 0:
                 qpos.append(d.qpos.astype(np.float32).copy())
-            if on_step is not None and on_step(m, d, step):
-                break
+            if on_step is not None:
+                t_cb = time.perf_counter()
+                stop = on_step(m, d, step)
+                # time spent in the callback (a paused viewer) does not count towards the pace
+                t_wall += time.perf_counter() - t_cb
+                if stop:
+                    break
             if realtime > 0:
                 ahead = d.time / realtime - (time.perf_counter() - t_wall)
                 if ahead > 0:

@@ -323,25 +323,6 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     _add_interactive_args(p, in_run=True)
 
 
-class Fanout:
-    """Several run observers as one."""
-
-    def __init__(self, observers: Sequence[Any]) -> None:
-        self.observers = list(observers)
-
-    def on_start(self, *a: Any) -> None:
-        for o in self.observers:
-            o.on_start(*a)
-
-    def on_trial(self, *a: Any) -> None:
-        for o in self.observers:
-            o.on_trial(*a)
-
-    def on_end(self, *a: Any) -> None:
-        for o in self.observers:
-            o.on_end(*a)
-
-
 class VideoObserver:
     """``pbss run --video``: after the run, one clip per selected trial, with ``pbss video``'s renderer."""
 
@@ -387,28 +368,20 @@ def make_observer(args: argparse.Namespace, cfg: Any) -> Any:
         obs.append(VideoObserver(args.video_trials))
     if not obs:
         return None
-    return obs[0] if len(obs) == 1 else Fanout(obs)
+    from pbss_engine.pipeline import FanoutObserver
+
+    return obs[0] if len(obs) == 1 else FanoutObserver(obs)
 
 
 def run_interactive(args: argparse.Namespace, cfg: Any) -> int:
     """``pbss run OBJECT --mode interactive``: sample the object's candidates and run them live."""
-    from dataclasses import replace
-
-    import numpy as np
-
     from pbss_engine.gripper import load_gripper
-    from pbss_engine.pipeline import prepare_object
-    from pbss_engine.sampling import sample_candidates
+    from pbss_engine.pipeline import prepare_object, run_candidates
     from pbss_engine.scene import prepare_scene
 
     gripper = load_gripper(cfg.gripper)
     obj = prepare_object(cfg, gripper)
-    # the same candidates as `pbss run` with this config (pipeline.run_pipeline's sampling)
-    sampler = replace(cfg.sampler, seed=cfg.seed)
-    cands = sample_candidates(obj.mesh, gripper.geometry, sampler, rng=np.random.default_rng(cfg.seed))
-    if cfg.max_candidates and len(cands) > cfg.max_candidates:
-        pick = np.sort(np.random.default_rng(cfg.seed + 1).choice(len(cands), cfg.max_candidates, replace=False))
-        cands = [cands[i] for i in pick]
+    cands = run_candidates(cfg, obj, gripper)  # the same candidates as `pbss run` with this config
     scene = prepare_scene(obj, gripper, physics=cfg.physics, decomposition=cfg.decomposition,
                           cache_dir=getattr(args, "cache", None))
     return _interactive(scene, cfg.trial, cfg.metric, cands, args)

@@ -69,30 +69,12 @@ class RunReplay:
         return float(self.scene.model.opt.timestep)
 
 
-def _scene_xml(folder: Path, run: dict[str, object]) -> Path:
-    scene = run.get("scene")
-    xml = scene.get("xml") if isinstance(scene, dict) else None
-    if not xml:
-        raise InputError(f"'{folder}/run.json' names no scene (scene.xml): was it written by `pbss run`?")
-    p = Path(str(xml))
-    if not p.is_absolute():
-        p = (folder / p).resolve()
-    if not p.is_file():
-        obj = run.get("object")
-        mesh = obj.get("path", "OBJECT") if isinstance(obj, dict) else "OBJECT"
-        raise InputError(
-            f"the run's scene '{p}' is gone (the cache was cleared?): rebuild it with "
-            f"`pbss prepare {mesh} --gripper <the run's gripper> --cache <the run's cache>`"
-        )
-    return p
-
-
 def load_replay(folder: Path | str, *, metric: MetricConfig | None = None) -> RunReplay:
     """A run folder for replay; ``metric`` re-labels it (default: the run's own thresholds)."""
     run = load_run(Path(folder), with_qpos=True)
     cfg = run.config
     metric = metric or cfg.metric
-    scene = load_scene(_scene_xml(run.folder, run.run))
+    scene = load_scene(run.scene_xml)
     results = score_candidates(run.candidates, run.trajectories, metric)
     by_id = {r.candidate_id: r for r in results}
     cands = {c.id: c for c in run.candidates}

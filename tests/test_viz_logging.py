@@ -147,13 +147,12 @@ def test_rrd_of_a_run_reads_back(viz_runs: dict[str, Path], tmp_path: Path) -> N
 def test_observers_log_a_run_as_it_goes(tmp_path: Path, viz_runs: dict[str, Path]) -> None:
     from mcap.reader import make_reader
 
-    from pbss_engine.pipeline import load_run, run_pipeline
-    from pbss_viz.cli import Fanout
+    from pbss_engine.pipeline import FanoutObserver, load_run, run_pipeline
     from pbss_viz.mcap_log import McapObserver
     from pbss_viz.rerun_log import RerunObserver
 
     cfg = load_run(viz_runs["run"]).config
-    obs = Fanout([RerunObserver(tmp_path / "live.rrd"), McapObserver(tmp_path / "live.mcap")])
+    obs = FanoutObserver([RerunObserver(tmp_path / "live.rrd"), McapObserver(tmp_path / "live.mcap")])
     summary = run_pipeline(replace(cfg, max_candidates=4), out=tmp_path / "run", cache_dir=viz_runs["run"].parent / "cache",
                            observer=obs)
     temporal, static, _ = _rows(tmp_path / "live.rrd")
