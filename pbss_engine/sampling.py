@@ -276,6 +276,10 @@ class _Found:
     shift_x: F64  # hand origin offset along X from the sample's line [m] (inner grasps; outer: 0)
 
 
+def _take(f: _Found, order: I64) -> _Found:
+    return _Found(*(getattr(f, fl.name)[order] for fl in fields(_Found)))
+
+
 def _rotations(mode: GraspMode, k: int) -> F64:
     """(k, 3, 3): rows give the hand's (x, y, z) in the sample's (curvature, tangent, normal) basis."""
     if mode == "outer":
@@ -313,25 +317,31 @@ def _z_floors(geo: _ModeGeometry) -> tuple[float, float]:
 def _outer_points(loc: F32, geo: _ModeGeometry, rot: F64) -> _Points:
     """Points of every (sample, rotation about the curvature axis) group; loc: (s, 3, n) the cloud in
     each sample's basis. The curvature coordinate is the hand's x for every rotation, so the crop to
-    the finger slab and the palm happens once per sample; only (y, z) are rotated, per orientation."""
+    the finger slab and the palm happens once per sample; only (y, z) are rotated, per orientation.
+
+    Groups are numbered orientation-major, g = orientation · s + sample, so that every orientation's
+    block of (slab point) rows is already sorted by group. The finger points are not cropped in z:
+    those below the deepest fingertips change no bin maximum that matters and meet no pad."""
     assert np.all(rot[:, 1:, 0] == 0.0) and np.all(rot[:, 0, 0] == 1.0)
-    k = len(rot)
-    z_fin, z_palm = _z_floors(geo)
+    k, s = len(rot), loc.shape[0]
+    _, z_palm = _z_floors(geo)
     r = rot.astype(np.float32)
     ax = np.abs(loc[:, 0])
     fm = ax <= geo.half_x
     fs, fp = np.nonzero(fm)
-    b, e = loc[fs, 1, fp], loc[fs, 2, fp]
-    z = r[:, 2, 1, None] * b + r[:, 2, 2, None] * e  # (k, f)
-    kk, ii = np.nonzero(z >= z_fin)
-    y = r[kk, 1, 1] * b[ii] + r[kk, 1, 2] * e[ii]
-    qs, qp = np.nonzero((ax <= geo.palm_half[0]) & ~fm)
-    qb, qe = loc[qs, 1, qp], loc[qs, 2, qp]
+    b, e = loc[:, 1][fm], loc[:, 2][fm]
+    y = r[:, 1, 1, None] * b + r[:, 1, 2, None] * e  # (k, f)
+    z = r[:, 2, 1, None] * b + r[:, 2, 2, None] * e
+    base = np.arange(k, dtype=np.int64)[:, None] * s
+    qm = (ax <= geo.palm_half[0]) & ~fm
+    qs = np.nonzero(qm)[0]
+    qb, qe = loc[:, 1][qm], loc[:, 2][qm]
     qz = r[:, 2, 1, None] * qb + r[:, 2, 2, None] * qe
-    qk, qi = np.nonzero(qz >= z_palm)
+    keep = qz >= z_palm
     return _Points(
-        y=y, z=z[kk, ii], grp=fs[ii] * k + kk, pt=fp[ii],
-        palm_y=r[qk, 1, 1] * qb[qi] + r[qk, 1, 2] * qe[qi], palm_z=qz[qk, qi], palm_grp=qs[qi] * k + qk,
+        y=y.ravel(), z=z.ravel(), grp=(base + fs[None, :]).ravel(), pt=np.tile(fp, k),
+        palm_y=(r[:, 1, 1, None] * qb + r[:, 1, 2, None] * qe)[keep], palm_z=qz[keep],
+        palm_grp=(base + qs[None, :])[keep],
     )
 
 
@@ -361,34 +371,6 @@ def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Point
     return _Points(*cols)
 
 
-class _Windows:
-    """max over any window [b0, b1] of L to 2L bins of each row of a (g, nb), in O(1) per query:
-    m[:, i] = max(a[:, i : i + L]) by van Herk / Gil-Werman, and a window is two such spans."""
-
-    def __init__(self, a: NDArray[np.float32], length: int) -> None:
-        g, nb = a.shape
-        n_blk = -(-(nb + length) // length)
-        pad = np.full((g, n_blk * length), -np.inf, np.float32)
-        pad[:, :nb] = a
-        blk = pad.reshape(g, n_blk, length)
-        pre = np.maximum.accumulate(blk, axis=2).reshape(g, n_blk * length)
-        suf = np.maximum.accumulate(blk[:, :, ::-1], axis=2)[:, :, ::-1].reshape(g, n_blk * length)
-        self.a, self.length = a, length
-        self.m = np.maximum(suf[:, :nb], pre[:, length - 1 : length - 1 + nb])
-
-    def max(self, rows: I64, b0: Any, b1: Any) -> F64:
-        nb = self.a.shape[1]
-        b0 = np.clip(np.broadcast_to(b0, rows.shape), 0, nb - 1)
-        b1 = np.clip(np.broadcast_to(b1, rows.shape), 0, nb - 1)
-        span = b1 - b0 + 1
-        fast = (span >= self.length) & (span <= 2 * self.length)
-        out = np.maximum(self.m[rows, b0], self.m[rows, np.maximum(b1 - self.length + 1, 0)]).astype(float)
-        if not np.all(fast):  # windows shorter than L (clipped at the ends): gather them
-            slow = np.flatnonzero(~fast)
-            out[slow] = _window_max(self.a, rows[slow], b0[slow], b1[slow])
-        return np.asarray(out)
-
-
 def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerConfig) -> _Found:
     """Search one mode over groups: axes (groups, 3, 3) each hand's rows X, Y, Z in the object
     frame; pts their points in the hand frames, origin at the group's sample point."""
@@ -401,21 +383,17 @@ def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerC
     y0 = -reach - 2.0 * _BIN
     nb = int(np.ceil(2.0 * (reach + 2.0 * _BIN) / _BIN)) + 1
 
-    def cells(y: F32, grp: I64) -> I64:
-        return np.asarray(grp * nb + np.clip(((y - y0) * (1.0 / _BIN)).astype(np.int64), 0, nb - 1))
+    def bins(y: F32) -> I64:
+        return np.clip(((y - y0) * (1.0 / _BIN)).astype(np.int64), 0, nb - 1)
 
+    # the highest point per (group, bin); the points come sorted by group, so the scatter is local
+    cells = pts.grp * nb + bins(pts.y)
     zf = np.full(groups * nb, -np.inf, np.float32)
-    np.maximum.at(zf, cells(pts.y, pts.grp), pts.z)
+    np.maximum.at(zf, cells, pts.z)
     zp = zf.copy()
-    np.maximum.at(zp, cells(pts.palm_y, pts.palm_grp), pts.palm_z)
+    np.maximum.at(zp, pts.palm_grp * nb + bins(pts.palm_y), pts.palm_z)
     zf2, zp2 = zf.reshape(groups, nb), zp.reshape(groups, nb)
-
-    def span(lo: float, hi: float) -> int:
-        return max(1, int(np.floor((hi - lo) / _BIN)))  # ≤ the bins any such window covers
-
-    fingers = [(lo, hi, _Windows(zf2, span(lo, hi))) for lo, hi in geo.finger_bands]
     ph = geo.palm_half[1]
-    palm = _Windows(zp2, span(-ph, ph))
 
     def bin_of(v: F64 | float) -> Any:
         return np.floor((np.asarray(v) - y0) / _BIN).astype(np.int64)
@@ -423,14 +401,23 @@ def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerC
     def free_depth(centre: F64, rows: I64) -> F64:
         """Deepest origin depth at which the hand centred at `centre` (per row) stays free."""
         top = np.full(len(rows), -np.inf)
-        for lo, hi, win in fingers:
-            top = np.maximum(top, win.max(rows, bin_of(centre + lo), bin_of(centre + hi)))
-        top_p = palm.max(rows, bin_of(centre - ph), bin_of(centre + ph))
+        for lo, hi in geo.finger_bands:
+            top = np.maximum(top, _window_max(zf2, rows, bin_of(centre + lo), bin_of(centre + hi)))
+        top_p = _window_max(zp2, rows, bin_of(centre - ph), bin_of(centre + ph))
         return np.asarray(np.minimum(geo.tip_z - top, geo.palm_z - top_p))
+
+    def free_depth_at(c: float) -> F64:
+        """free_depth of every group's hand at the same centre c: plain slices of the bins."""
+        def span_max(a: NDArray[np.float32], lo: float, hi: float) -> F64:
+            b0, b1 = (int(np.clip(bin_of(v), 0, nb - 1)) for v in (c + lo, c + hi))
+            return np.asarray(a[:, b0 : b1 + 1].max(axis=1), float)
+
+        top = np.max([span_max(zf2, lo, hi) for lo, hi in geo.finger_bands], axis=0)
+        return np.asarray(np.minimum(geo.tip_z - top, geo.palm_z - span_max(zp2, -ph, ph)))
 
     rows_all = np.arange(groups)
     pl = geo.placements
-    deep = np.stack([free_depth(np.full(groups, c), rows_all) for c in pl], axis=1)  # (groups, p)
+    deep = np.stack([free_depth_at(float(c)) for c in pl], axis=1)  # (groups, p)
     free = deep > d_lo
     nfree = free.sum(axis=1)
     ok = nfree > 0
@@ -442,26 +429,51 @@ def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerC
     d = np.minimum(deep[rows, choice[ok]] - 1e-6, d_hi)
 
     # the points each viable group's pads can meet at any depth in [d_lo, d], lateral-shifted into
-    # its chosen hand; the last entry of c0e / de is a sentinel for the groups not viable
+    # its chosen hand. Only those near either extreme between the fingers matter (the extremes and
+    # the first contacts within contact_tol of them): the bins say where they are, so one pass
+    # over the points picks them out and the contact tests run on a small part of them.
     n = len(rows)
+    half = geo.finger_bands[0][0]  # inner face of the left finger, clearance included
+    c32, d32 = c0.astype(np.float32), d.astype(np.float32)
+    e_lo, e_hi = bin_of(c0 - half), bin_of(c0 + half)  # (partial) bins at the region's edges
+    width_b = int((e_hi - e_lo).max()) + 1 if n else 1
+    idx = e_lo[:, None] + np.arange(width_b)[None, :]
+    vals = zf2[rows[:, None], np.clip(idx, 0, nb - 1)]
+    # A bin holds a point between the fingers iff its highest point is high enough: both z tests
+    # below are monotone in z. Bins two or more inside the region's edges lie wholly inside. At
+    # the shallowest depth d_lo the fewest bins qualify, so its first and last sure bins bound
+    # the extremes at any depth the contact pass below may move the pads to.
+    high = (vals + d32[:, None]) >= geo.tip_z  # the depth the pads may go to
+    in_r = (idx >= e_lo[:, None]) & (idx <= e_hi[:, None])
+    sure = (idx >= e_lo[:, None] + 2) & (idx <= e_hi[:, None] - 2)
+    q = sure & high & ((vals.astype(float) + d_lo) >= geo.tip_z)
+    nq = q.sum(axis=1)
+    b1 = e_lo + np.argmax(q, axis=1)
+    b2 = e_lo + width_b - 1 - np.argmax(q[:, ::-1], axis=1)
+    a = high & in_r  # no bin before the first of these nor after the last holds a point between
+    a1 = e_lo + np.argmax(a, axis=1) - 1  # minus one: bins from float32 y may be one off at an edge
+    a2 = e_lo + width_b - np.argmax(a[:, ::-1], axis=1)
+    tb = int(np.ceil(cfg.contact_tol / _BIN)) + 1  # bins the first contacts span beyond the extreme's
+    counted = nq >= cfg.min_points  # enough sure points at any depth; else take the whole region
+    lim_lo, lim_hi = np.where(counted, b1 + tb, a2), np.where(counted, b2 - tb, a1)
+    r_lo, r_hi = a1, a2
+    # the bins picked per group, as a (group, bin) table that the points' cells index
+    bi = np.arange(nb)[None, :]
+    pick = np.zeros((groups, nb), bool)
+    pick[rows] = ((bi >= r_lo[:, None]) & (bi <= lim_lo[:, None])) | (
+        (bi >= lim_hi[:, None]) & (bi <= r_hi[:, None]))
+    ix = np.flatnonzero(pick.ravel()[cells])
     sel = np.full(groups, n, dtype=np.int64)
     sel[rows] = np.arange(n)
-    j = sel[pts.grp]
-    c0e = np.append(c0, np.inf).astype(np.float32)
-    de = np.append(d, -np.inf).astype(np.float32)
-    if geo.mode == "outer":
-        half = geo.finger_bands[0][0]  # inner face of the left finger, clearance included
-        yr = pts.y - c0e[j]
-        m = (np.abs(yr) < half) & (pts.z + de[j] >= geo.tip_z) & (pts.z <= geo.palm_z - d_lo)
-    else:
-        yr = pts.y - c0e[j]
-        zd = pts.z + de[j]
-        m = (zd >= geo.pad_band[0]) & (zd <= geo.pad_band[1]) & (j < n)
-    j, yy, z0, pt = j[m], yr[m].astype(float), pts.z[m].astype(float), pts.pt[m]
-    ctx: dict[str, Any] = {"n": n, "ymat": axes[rows, 1], "ny_of": nrm[pt], "geo": geo, "cfg": cfg}
-    if geo.mode == "outer":  # move the pads along Z onto the first contacts, within the free range
-        _, _, good, _, zc = _contacts(j, yy, z0 + d[j], **ctx)
-        d = np.clip(d - np.where(good, zc, 0.0), d_lo, d)
+    j, y_n, z_n, pt = sel[pts.grp[ix]], pts.y[ix], pts.z[ix], pts.pt[ix]
+    yr = y_n - c32[j]
+    m = np.flatnonzero((np.abs(yr) < half) & (z_n + d32[j] >= geo.tip_z) & (z_n <= geo.palm_z - d_lo))
+    j, yy, z0, pt = j[m], yr[m].astype(float), z_n[m].astype(float), pt[m]
+    ctx: dict[str, Any] = {"n": n, "ymat": axes[rows, 1], "ny_of": nrm[pt], "counted": counted, "geo": geo,
+                           "cfg": cfg}
+    # move the pads along Z onto the first contacts, within the free range
+    _, _, good, _, zc = _contacts(j, yy, z0 + d[j], **ctx)
+    d = np.clip(d - np.where(good, zc, 0.0), d_lo, d)
     lo, hi, good, axis, _ = _contacts(j, yy, z0 + d[j], **ctx)
     lo, hi = lo[good], hi[good]
     rows, c0, d, axis = rows[good], c0[good], d[good], axis[good]
@@ -489,30 +501,21 @@ def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerC
 
 
 def _contacts(
-    j: I64, yy: F64, zz: F64, *, n: int, ymat: F64, ny_of: F32, geo: _ModeGeometry, cfg: SamplerConfig,
+    j: I64, yy: F64, zz: F64, *, n: int, ymat: F64, ny_of: F32, counted: NDArray[np.bool_],
+    geo: _ModeGeometry, cfg: SamplerConfig,
 ) -> tuple[F64, F64, NDArray[np.bool_], F64, F64]:
     """What the pads meet, per group: (lo, hi) extremes along Y, the antipodal test, the contacts'
-    axis (object frame) and mean z. j: group row of each point; yy, zz: its g_ref y, z; ny_of: its
-    normal (object frame)."""
-    if geo.mode == "outer":
-        inside = (zz >= geo.tip_z) & (zz <= geo.palm_z)
-    else:
-        inside = (zz >= geo.pad_band[0]) & (zz <= geo.pad_band[1])
+    axis (object frame) and mean z. j: group row of each point (sorted); yy, zz: its g_ref y, z;
+    ny_of: its normal (object frame); counted: groups known to hold min_points between the pads
+    (the others bring all their points)."""
+    inside = (zz >= geo.tip_z) & (zz <= geo.palm_z)
     j, yy, zz, nrm = j[inside], yy[inside], zz[inside], ny_of[inside]
-    if geo.mode == "outer":
-        lo, hi = np.full(n, np.inf), np.full(n, -np.inf)
-        np.minimum.at(lo, j, yy)
-        np.maximum.at(hi, j, yy)
-        good = np.bincount(j, minlength=n) >= cfg.min_points
-    else:  # walls: the nearest points on either side of the closed fingers
-        neg, pos = yy < 0.0, yy > 0.0
-        lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
-        np.maximum.at(lo, j[neg], yy[neg])
-        np.minimum.at(hi, j[pos], yy[pos])
-        good = np.isfinite(lo) & np.isfinite(hi)
+    lo = _reduce_groups(np.minimum, yy, j, n, np.inf)
+    hi = _reduce_groups(np.maximum, yy, j, n, -np.inf)
+    good = counted | (np.bincount(j, minlength=n) >= cfg.min_points)
+    good &= np.isfinite(lo)
     # antipodal: on each side the points the pads touch first (within contact_tol of the extreme)
     # mostly lie within contact_cone_deg of ±Y, and the mean normal of those within antipodal_deg
-    sign = 1.0 if geo.mode == "outer" else -1.0
     cos_a = np.cos(np.deg2rad(cfg.antipodal_deg))
     cos_c = np.cos(np.deg2rad(cfg.contact_cone_deg))
     axis = np.zeros((n, 3))
@@ -521,12 +524,12 @@ def _contacts(
         at = np.flatnonzero(np.abs(yy - edge[j]) <= cfg.contact_tol)
         ja, nf = j[at], nrm[at].astype(float)
         ny = np.einsum("ni,ni->n", nf, ymat[ja])
-        facing = sign * side * ny >= cos_c
+        facing = side * ny >= cos_c
         cnt = np.bincount(ja, minlength=n)
         good &= 2 * np.bincount(ja, facing, minlength=n) >= cnt
         jf, nf = ja[facing], nf[facing]
         mean = np.stack([np.bincount(jf, nf[:, i], minlength=n) for i in range(3)], axis=1).astype(float)
-        mean *= sign * side / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
+        mean *= side / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
         good &= np.einsum("ni,ni->n", mean, ymat) >= cos_a
         axis += mean  # the antipodal axis: mean contact normal on +Y minus that on −Y
         zsum += np.bincount(ja, zz[at], minlength=n) / np.maximum(cnt, 1)
@@ -844,10 +847,11 @@ def search_candidates(
         loc = (w_loc[smp].reshape(-1, 4) @ p1).reshape(len(smp), 3, len(pts))
         for g in geos:
             rot = rots[g.mode]
-            if g.mode == "outer":
-                gs = np.repeat(smp, len(rot))
-                axes = np.einsum("kij,sjl->skil", rot, basis[smp]).reshape(-1, 3, 3)
+            if g.mode == "outer":  # groups orientation-major; back to sample-major for pass 2
+                gs = np.tile(smp, len(rot))
+                axes = np.einsum("kij,sjl->ksil", rot, basis[smp]).reshape(-1, 3, 3)
                 f1 = _search(_outer_points(loc, g, rot), axes, nrm32, g, config)
+                f1 = _take(f1, np.argsort((f1.group % len(smp)) * len(rot) + f1.group // len(smp)))
             else:
                 gs = np.repeat(smp[_inner_gate(loc, g)], len(rot))
                 axes = np.einsum("kij,sjl->skil", rot, basis[gs[:: len(rot)]]).reshape(-1, 3, 3)
