@@ -9,6 +9,17 @@ trajectories), ``metric`` (trajectories → scores and outcomes), ``export`` (XM
 __version__ = "0.1.0"
 
 _LAZY = {
+    "evaluate_run": "pbss_engine.evaluate",
+    "write_report": "pbss_engine.evaluate",
+    "SimilarityConfig": "pbss_engine.eval_similarity",
+    "analytic_grasps": "pbss_engine.eval_similarity",
+    "reference_set": "pbss_engine.eval_similarity",
+    "parse_shape": "pbss_engine.eval_similarity",
+    "off_centring": "pbss_engine.eval_centring",
+    "robustness": "pbss_engine.eval_robustness",
+    "DEFAULT_PERTURBATIONS": "pbss_engine.eval_robustness",
+    "FanoutObserver": "pbss_engine.pipeline",
+    "run_candidates": "pbss_engine.pipeline",
     "CandidateResult": "pbss_engine.pipeline",
     "RunObserver": "pbss_engine.pipeline",
     "load_run": "pbss_engine.pipeline",
@@ -73,6 +84,17 @@ def __dir__() -> list[str]:
 
 
 __all__ = [
+    "DEFAULT_PERTURBATIONS",
+    "FanoutObserver",
+    "SimilarityConfig",
+    "analytic_grasps",
+    "evaluate_run",
+    "off_centring",
+    "parse_shape",
+    "reference_set",
+    "robustness",
+    "run_candidates",
+    "write_report",
     "GRAVITY_SETS",
     "MATERIALS",
     "Candidate",

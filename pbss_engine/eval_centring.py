@@ -26,15 +26,7 @@ import numpy as np
 import trimesh
 
 from pbss_engine.export import Grasp
-from pbss_engine.gripper import (
-    CTRL_CLOSED,
-    CTRL_OPEN,
-    Gripper,
-    HandGeometry,
-    _finger_groups,
-    _pad_geoms,
-    _settle,
-)
+from pbss_engine.gripper import Gripper, HandGeometry
 
 
 @dataclass(frozen=True)
@@ -52,17 +44,7 @@ class PadBox:
 
 def pad_box(gripper: Gripper) -> PadBox:
     """The pad box measured from the gripper model's pad geoms (fingers closed)."""
-    model = gripper.spec().compile()
-    d_open, d_closed = _settle(model, CTRL_OPEN), _settle(model, CTRL_CLOSED)
-    left, right, _ = _finger_groups(model, d_open, d_closed)
-    pads = _pad_geoms(model, d_closed, left) + _pad_geoms(model, d_closed, right)
-    half_x = 0.0
-    for g in pads:
-        c, h = model.geom_aabb[g, :3], model.geom_aabb[g, 3:]
-        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-        corners = (c + signs * h) @ d_closed.geom_xmat[g].reshape(3, 3).T + d_closed.geom_xpos[g]
-        half_x = max(half_x, float(np.abs(corners[:, 0]).max()))
-    return PadBox(half_x, *gripper.geometry.pad_z)
+    return PadBox(gripper.geometry.pad_half_width, *gripper.geometry.pad_z)
 
 
 @dataclass(frozen=True)

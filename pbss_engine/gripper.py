@@ -50,6 +50,7 @@ class HandGeometry:
     tip_z_closed: float
     pad_z: tuple[float, float]  # pad extent along Z with the fingers closed
     palm_half_extent: tuple[float, float]  # palm half sizes along X and Y
+    pad_half_width: float  # the pads' half extent along X
 
     @property
     def outer_diameter(self) -> float:
@@ -249,6 +250,7 @@ def measure_hand(model: mujoco.MjModel) -> HandGeometry:
         tip_z_closed=tip_closed,
         pad_z=(float(pz.min()), float(pz.max())),
         palm_half_extent=palm_half,
+        pad_half_width=float(np.abs(corners(d_closed, pads)[:, 0]).max()),
     )
 
 
