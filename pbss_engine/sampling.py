@@ -323,31 +323,37 @@ def _outer_points(loc: F32, geo: _ModeGeometry, rot: F64) -> _Points:
     block of (slab point) rows is already sorted by group. The finger points are not cropped in z:
     those below the deepest fingertips change no bin maximum that matters and meet no pad."""
     assert np.all(rot[:, 1:, 0] == 0.0) and np.all(rot[:, 0, 0] == 1.0)
-    k, s = len(rot), loc.shape[0]
+    k, s, n = len(rot), loc.shape[0], loc.shape[2]
     _, z_palm = _z_floors(geo)
     r = rot.astype(np.float32)
+    flat = loc.reshape(-1)
     ax = np.abs(loc[:, 0])
     fm = ax <= geo.half_x
-    fs, fp = np.nonzero(fm)
-    b, e = loc[:, 1][fm], loc[:, 2][fm]
+    # flat indices and takes: much faster than 2-d nonzero and boolean indexing
+    f_i = np.flatnonzero(fm)
+    fs, fp = np.divmod(f_i, n)
+    f_b = f_i + (2 * n) * fs + n  # loc[fs, 1, fp] in the flat array
+    b, e = flat[f_b], flat[f_b + n]
     y = r[:, 1, 1, None] * b + r[:, 1, 2, None] * e  # (k, f)
     z = r[:, 2, 1, None] * b + r[:, 2, 2, None] * e
     base = np.arange(k, dtype=np.int64)[:, None] * s
-    qm = (ax <= geo.palm_half[0]) & ~fm
-    qs = np.nonzero(qm)[0]
-    qb, qe = loc[:, 1][qm], loc[:, 2][qm]
-    qz = r[:, 2, 1, None] * qb + r[:, 2, 2, None] * qe
-    keep = qz >= z_palm
+    q_i = np.flatnonzero((ax <= geo.palm_half[0]) & ~fm)
+    qs = q_i // n
+    q_b = q_i + (2 * n) * qs + n
+    qb, qe = flat[q_b], flat[q_b + n]
+    qz = (r[:, 2, 1, None] * qb + r[:, 2, 2, None] * qe).reshape(-1)
+    keep = np.flatnonzero(qz >= z_palm)
+    qy = (r[:, 1, 1, None] * qb + r[:, 1, 2, None] * qe).reshape(-1)
     return _Points(
-        y=y.ravel(), z=z.ravel(), grp=(base + fs[None, :]).ravel(), pt=np.tile(fp, k),
-        palm_y=(r[:, 1, 1, None] * qb + r[:, 1, 2, None] * qe)[keep], palm_z=qz[keep],
-        palm_grp=(base + qs[None, :])[keep],
+        y=y.reshape(-1), z=z.reshape(-1), grp=(base + fs[None, :]).reshape(-1), pt=np.tile(fp, k),
+        palm_y=qy[keep], palm_z=qz[keep], palm_grp=(base + qs[None, :]).reshape(-1)[keep],
     )
 
 
 def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Points:
     """Points of arbitrary groups: group g is the hand with axes[g] (rows X, Y, Z, object frame) at
-    origin[g]. p1: (4, n) the cloud in homogeneous coordinates. One matrix product per chunk."""
+    origin[g]. p1: (4, n) the cloud in homogeneous coordinates. One matrix product per chunk, its
+    rows ordered (coordinate, group) so that each coordinate is one contiguous (groups, n) block."""
     z_fin, z_palm = _z_floors(geo)
     n = p1.shape[1]
     step = max(1, _CHUNK_PAIRS // max(n, 1))
@@ -355,15 +361,14 @@ def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Point
     for g0 in range(0, len(axes), step):
         a = axes[g0 : g0 + step]
         w = np.concatenate([a, -np.einsum("gij,gj->gi", a, origin[g0 : g0 + step])[..., None]], axis=2)
-        c = (w.astype(np.float32).reshape(-1, 4) @ p1).reshape(len(a), 3, n)
-        x, y, z = c[:, 0], c[:, 1], c[:, 2]
+        c = (np.ascontiguousarray(w.transpose(1, 0, 2), np.float32).reshape(-1, 4) @ p1).reshape(3, -1)
+        x, y, z = c[0], c[1], c[2]
         ax = np.abs(x)
         fm = ax <= geo.half_x
-        qm = (ax <= geo.palm_half[0]) & (z >= z_palm) & ~fm
-        fm &= z >= z_fin
-        fg, fp = np.nonzero(fm)
-        qg, qp = np.nonzero(qm)
-        out.append((y[fg, fp], z[fg, fp], fg + g0, fp, y[qg, qp], z[qg, qp], qg + g0))
+        q = np.flatnonzero((ax <= geo.palm_half[0]) & (z >= z_palm) & ~fm)
+        f = np.flatnonzero(fm & (z >= z_fin))
+        fg, fp = np.divmod(f, n)
+        out.append((y[f], z[f], fg + g0, fp, y[q], z[q], q // n + g0))
     if not out:
         e32, ei = np.zeros(0, np.float32), np.zeros(0, np.int64)
         return _Points(e32, e32, ei, ei, e32, e32, ei)
@@ -372,7 +377,7 @@ def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Point
 
 
 def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerConfig) -> _Found:
-    """Search one mode over groups: axes (groups, 3, 3) each hand's rows X, Y, Z in the object
+    """Outer grasps of groups (inner ones: :func:`_search_inner`): axes (groups, 3, 3) each hand's rows X, Y, Z in the object
     frame; pts their points in the hand frames, origin at the group's sample point."""
     groups = len(axes)
     d_lo, d_hi = geo.depth_range
@@ -383,8 +388,9 @@ def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerC
     y0 = -reach - 2.0 * _BIN
     nb = int(np.ceil(2.0 * (reach + 2.0 * _BIN) / _BIN)) + 1
 
-    def bins(y: F32) -> I64:
-        return np.clip(((y - y0) * (1.0 / _BIN)).astype(np.int64), 0, nb - 1)
+    def bins(y: F32) -> NDArray[np.int32]:
+        v = (y - y0) * (1.0 / _BIN)
+        return np.minimum(np.maximum(v, 0.0, out=v), nb - 1, out=v).astype(np.int32)
 
     # the highest point per (group, bin); the points come sorted by group, so the scatter is local
     cells = pts.grp * nb + bins(pts.y)
@@ -484,10 +490,7 @@ def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerC
     still = free_depth(centre, rows) > d
     centre = np.where(still, centre, c0)
     off = np.where(still, 0.0, np.abs(shift))
-    if geo.mode == "inner":  # the closed fingers fit, and both walls lie within the stroke
-        valid = still & (width > 2.0 * geo.finger_bands[0][1]) & (width <= geo.max_width)
-    else:
-        valid = width <= geo.max_width
+    valid = width <= geo.max_width
     return _Found(
         group=rows[valid],
         axis=axis[valid] / np.maximum(np.linalg.norm(axis[valid], axis=1, keepdims=True), 1e-12),
@@ -508,7 +511,7 @@ def _contacts(
     axis (object frame) and mean z. j: group row of each point (sorted); yy, zz: its g_ref y, z;
     ny_of: its normal (object frame); counted: groups known to hold min_points between the pads
     (the others bring all their points)."""
-    inside = (zz >= geo.tip_z) & (zz <= geo.palm_z)
+    inside = np.flatnonzero((zz >= geo.tip_z) & (zz <= geo.palm_z))
     j, yy, zz, nrm = j[inside], yy[inside], zz[inside], ny_of[inside]
     lo = _reduce_groups(np.minimum, yy, j, n, np.inf)
     hi = _reduce_groups(np.maximum, yy, j, n, -np.inf)
@@ -938,31 +941,33 @@ def _quat_from_mats(r: F64) -> F64:
 
 
 def _make(mode: GraspMode, rot: F64, origin: F64, width: F64, sample: F64) -> list[Candidate]:
-    """Candidates from gripper-in-object rotations (n, 3, 3) and origins (n, 3)."""
+    """Candidates from gripper-in-object rotations (n, 3, 3) and origins (n, 3). The quaternions
+    come out unit and w ≥ 0 from :func:`_quat_from_mats`, so the poses are built as they are."""
     q = _quat_from_mats(rot)
     inv_q = q * np.array([1.0, -1.0, -1.0, -1.0])
     inv_p = -np.einsum("nji,nj->ni", rot, origin)  # −Rᵀ p
+    key_fmt = f"{mode}:" + ",".join(["{:.4f}"] * 7)
     out = []
     seen: set[str] = set()
-    cols = (q, origin, inv_q, inv_p, width, sample)
-    for qi, pi, iqi, ipi, wi, si in zip(*(c.tolist() for c in cols), strict=True):
-        cid = _candidate_id(mode, pi, qi, seen)
+    rows = np.concatenate([origin, q, inv_p, inv_q, sample, width[:, None]], axis=1).tolist()
+    for r in rows:
+        pi, qi = (r[0], r[1], r[2]), (r[3], r[4], r[5], r[6])
+        key = key_fmt.format(pi[0] * 10.0, pi[1] * 10.0, pi[2] * 10.0, *qi)
         out.append(
             Candidate(
-                id=cid,
+                id=_candidate_id(mode, key, seen),
                 mode=mode,
-                width=wi,
-                object_in_gripper=Pose(tuple(ipi), tuple(iqi)),  # type: ignore[arg-type]
-                gripper_in_object=Pose(tuple(pi), tuple(qi)),  # type: ignore[arg-type]
-                sample_point=tuple(si),  # type: ignore[arg-type]
+                width=r[17],
+                object_in_gripper=Pose((r[7], r[8], r[9]), (r[10], r[11], r[12], r[13])),
+                gripper_in_object=Pose(pi, qi),
+                sample_point=(r[14], r[15], r[16]),
             )
         )
     return out
 
 
-def _candidate_id(mode: GraspMode, pos: list[float], quat: list[float], seen: set[str]) -> str:
-    """A short hash of the mode and the pose rounded to 0.1 mm / 1e-4: stable for a seed."""
-    key = f"{mode}:" + ",".join(f"{v:.4f}" for v in (*[p * 10.0 for p in pos], *quat))
+def _candidate_id(mode: GraspMode, key: str, seen: set[str]) -> str:
+    """A short hash of the mode and the pose rounded to 0.1 mm / 1e-4 (`key`): stable for a seed."""
     base = f"{mode[0]}{hashlib.sha1(key.encode()).hexdigest()[:9]}"
     cid, n = base, 1
     while cid in seen:
