@@ -377,8 +377,9 @@ def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Point
 
 
 def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerConfig) -> _Found:
-    """Outer grasps of groups (inner ones: :func:`_search_inner`): axes (groups, 3, 3) each hand's rows X, Y, Z in the object
-    frame; pts their points in the hand frames, origin at the group's sample point."""
+    """Outer grasps of groups (inner ones: :func:`_search_inner`): axes (groups, 3, 3) each hand's
+    rows X, Y, Z in the object frame; pts their points in the hand frames, origin at the group's
+    sample point, sorted by group."""
     groups = len(axes)
     d_lo, d_hi = geo.depth_range
 
