@@ -267,8 +267,7 @@ def cmd_run(args: argparse.Namespace, plugins: list[ModuleType]) -> int:
 
 
 def metric_from_args(args: argparse.Namespace, base: Any) -> Any:
-    from dataclasses import replace
-
+    """``base`` (a MetricConfig) with the command line's threshold flags applied."""
     from pbss_engine.config import from_dict, to_jsonable
     from pbss_engine.metric import MetricConfig
 
@@ -281,8 +280,7 @@ def metric_from_args(args: argparse.Namespace, base: Any) -> Any:
     if getattr(args, "w_t", None) is not None:
         d["w_t"], d["w_r"] = args.w_t, 1.0 - args.w_t
     d["discovered_threshold"] = max(d["discovered_threshold"], d["threshold"])
-    m = from_dict(MetricConfig, d, "metric")
-    return replace(m)
+    return from_dict(MetricConfig, d, "metric")
 
 
 def cmd_rescore(args: argparse.Namespace) -> int:
@@ -290,7 +288,7 @@ def cmd_rescore(args: argparse.Namespace) -> int:
 
     run = load_run(args.run_dir)
     metric = metric_from_args(args, run.config.metric)
-    results, changes, seconds = rescore_run(args.run_dir, metric)
+    results, changes, seconds = rescore_run(run, metric)
     counts = count_outcomes(results)
     if args.json:
         print(json.dumps({"counts": counts, "changes": changes, "seconds": seconds, "trials": len(run.trajectories)}))

@@ -472,13 +472,16 @@ def load_run(folder: Path, *, with_qpos: bool = False) -> LoadedRun:
     return LoadedRun(f, run, cands, trajs)
 
 
-def rescore_run(folder: Path, metric: MetricConfig, *, write: bool = True) -> tuple[list[CandidateResult], dict[str, int], float]:
-    """Re-label a saved run under new thresholds, without simulating.
+def rescore_run(
+    folder: Path | LoadedRun, metric: MetricConfig, *, write: bool = True
+) -> tuple[list[CandidateResult], dict[str, int], float]:
+    """Re-label a saved run (a folder, or one already loaded) under new thresholds, without simulating.
 
     Returns the new results, the number of candidates per (old → new) change, and seconds taken.
     With ``write``, saves ``rescored/results.json`` and ``rescored/grasps.xml``.
     """
-    run = load_run(folder)
+    run = folder if isinstance(folder, LoadedRun) else load_run(folder)
+    folder = run.folder
     old = json.loads((Path(folder) / "results.json").read_text())
     old_out = {c["id"]: c["outcome"] for c in old["candidates"]}
     t0 = time.perf_counter()
