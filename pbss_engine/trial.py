@@ -103,7 +103,7 @@ class Trajectory:
 
     poses: (n, 7) position [m] + quaternion wxyz, from the release, every ``record_every`` steps.
     times: (n,) sim time [s] of each pose. contacts: (n, 3) contact counts with the left finger,
-    right finger and palm; forces: (n, 3) net contact force magnitude [N] on each.
+    right finger and palm; forces: (n, 3) total normal force [N] on each.
     qpos: (k, nq) float32 full model state every ``qpos_every`` steps from the start, for replay.
     """
 
@@ -234,8 +234,14 @@ class TrialRunner:
         return np.concatenate([pos, states[..., a + 3 : a + 7]], axis=-1)
 
     def _contacts(self, sensordata: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Contact counts and normal forces [N] of the left finger, right finger and palm.
+
+        The sensors report each body's net contact force in the world frame, which is aligned
+        with g_ref: the fingers' normal is the closing axis (Y), the palm's the approach axis (Z).
+        """
         s = np.stack([sensordata[..., a : a + 4] for a in self.ids.contact_sensors], axis=-2)
-        return s[..., 0].astype(np.int16), np.linalg.norm(s[..., 1:], axis=-1)
+        normal = np.abs(np.stack([s[..., 0, 2], s[..., 1, 2], s[..., 2, 3]], axis=-1))
+        return s[..., 0].astype(np.int16), normal
 
     # -- running -----------------------------------------------------------------------------
 

@@ -8,7 +8,7 @@ Channels (log time = the ``replay`` time line of :mod:`pbss_viz.rerun_log`: tria
     /contacts        foxglove.SceneUpdate      contact points and normal-force arrows (rebuilt, approximate)
     /metric/pose     foxglove.PoseInFrame      the recorded poses the metric scores, in gripper/g_ref
     /metric/score    JSON                      per recorded pose: running score, movement terms
-    /trial/forces    JSON                      per recorded pose: per-finger net force [N] and contact count
+    /trial/forces    JSON                      per recorded pose: per-finger normal force [N] and contact count
     /trial/outcome   JSON                      at each trial's end: outcome, score, St, Sr, tm, rm, colour
     /run/summary     JSON                      once: outcome counts, score histogram, metric thresholds
 

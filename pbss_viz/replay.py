@@ -5,7 +5,7 @@ Everything a view shows comes from the run folder (``run.json``, ``candidates.js
 :func:`pbss_engine.pipeline.score_candidates`, so a replay under new thresholds shows the new
 outcomes.
 
-Contact points are not saved with a run (only per-finger counts and net forces are). A replayed
+Contact points are not saved with a run (only per-finger counts and normal forces are). A replayed
 frame rebuilds them: the saved ``qpos``, the trial's open-loop controls at that step and zero
 velocity go through ``mj_forward``, which yields the contact set and quasi-static normal forces.
 These forces are approximations (no velocity, no solver warm start): the recorded per-finger net

@@ -19,7 +19,7 @@ paths::
       score                             Scalars: the running score; the last value is the final
       final_score                       Scalars: the final score, once, at the trial's end
       outcome                           TextLog at the trial's end (colour = outcome)
-      forces/{left,right,palm}          Scalars: recorded net contact force [N]
+      forces/{left,right,palm}          Scalars: recorded normal contact force [N]
       contacts/{left,right,palm}        Scalars: recorded contact counts
     run/counts                          BarChart: candidates per outcome (fall, bad, good, discovered)
     run/score_histogram                 BarChart: trial scores in 20 bins over [0, 1]

@@ -35,6 +35,9 @@ def test_box_is_lifted_without_moving(name: str, cache_dir: Path) -> None:
     # the lift really happened: the gripper rose 10 cm and the box with it
     assert t.qpos[-1, scene.ids.lift_qpos] == pytest.approx(0.10, abs=2e-3)
     assert (t.contacts[-1, :2] > 0).all()
+    # each finger presses with the gripper's full force, and nothing touches the palm
+    np.testing.assert_allclose(t.forces[-1, :2], load_gripper(name).force_n, rtol=0.02)
+    assert t.forces[-1, 2] == 0.0
 
 
 @pytest.mark.parametrize("name", ["franka_hand", "robotiq_2f85"])
