@@ -1,4 +1,4 @@
-"""GPD-style grasp candidates, vectorised in numpy: mesh + hand geometry → list of :class:`Candidate`.
+"""GPD-style grasp candidates, numpy and numba kernels: mesh + hand geometry → list of :class:`Candidate`.
 
 The first pipeline stage. It ports the candidate search of GPD (atenpas/gpd) and adds inner grasps,
 centring and de-duplication:
@@ -21,6 +21,10 @@ centring and de-duplication:
    lie within the opening stroke, and the walls' contact regions over the pad footprint face the
    pads (:func:`_search_inner`).
 
+The per-point loops of the outer search (bin maxima, crops, the points near the extremes) are
+single-threaded numba kernels (``_k_*``), cached in __pycache__ on first use; they keep numpy's
+float32 arithmetic and point order, so the candidates are the same as the numpy code's.
+
 Frames: the hand pose in the object is ``gripper_in_object`` (g_ref → object); the physics stage
 uses its inverse, ``object_in_gripper``. Quaternions are wxyz.
 """
@@ -30,10 +34,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, Literal, cast, get_args
+from typing import Any, Literal, TypeVar, cast, get_args
 
+import numba
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
@@ -314,40 +320,179 @@ def _z_floors(geo: _ModeGeometry) -> tuple[float, float]:
     return geo.tip_z - d_hi - 2.0 * _BIN, geo.palm_z - d_hi - 2.0 * _BIN
 
 
-def _outer_points(loc: F32, geo: _ModeGeometry, rot: F64) -> _Points:
+@dataclass(frozen=True)
+class _Slabs:
+    """The groups of pass 1, unexpanded: loc (s, 3, n) the cloud in each sample's basis and the
+    rotations about the curvature axis, whose (y, z) rows the kernels apply per point on the fly.
+    Groups are numbered orientation-major, g = orientation · s + sample."""
+
+    loc: F32
+    ryy: F32  # (k,) rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2]
+    ryz: F32
+    rzy: F32
+    rzz: F32
+
+
+def _outer_points(loc: F32, geo: _ModeGeometry, rot: F64) -> _Slabs:
     """Points of every (sample, rotation about the curvature axis) group; loc: (s, 3, n) the cloud in
     each sample's basis. The curvature coordinate is the hand's x for every rotation, so the crop to
-    the finger slab and the palm happens once per sample; only (y, z) are rotated, per orientation.
-
-    Groups are numbered orientation-major, g = orientation · s + sample, so that every orientation's
-    block of (slab point) rows is already sorted by group. The finger points are not cropped in z:
-    those below the deepest fingertips change no bin maximum that matters and meet no pad."""
+    the finger slab and the palm is one test per sample and point; only (y, z) are rotated, per
+    orientation, inside the kernels (:func:`_k_slab_maxima`, :func:`_k_slab_pick`). The finger
+    points are not cropped in z: those below the deepest fingertips change no bin maximum that
+    matters and meet no pad."""
     assert np.all(rot[:, 1:, 0] == 0.0) and np.all(rot[:, 0, 0] == 1.0)
-    k, s, n = len(rot), loc.shape[0], loc.shape[2]
-    _, z_palm = _z_floors(geo)
     r = rot.astype(np.float32)
-    flat = loc.reshape(-1)
-    ax = np.abs(loc[:, 0])
-    fm = ax <= geo.half_x
-    # flat indices and takes: much faster than 2-d nonzero and boolean indexing
-    f_i = np.flatnonzero(fm)
-    fs, fp = np.divmod(f_i, n)
-    f_b = f_i + (2 * n) * fs + n  # loc[fs, 1, fp] in the flat array
-    b, e = flat[f_b], flat[f_b + n]
-    y = r[:, 1, 1, None] * b + r[:, 1, 2, None] * e  # (k, f)
-    z = r[:, 2, 1, None] * b + r[:, 2, 2, None] * e
-    base = np.arange(k, dtype=np.int64)[:, None] * s
-    q_i = np.flatnonzero((ax <= geo.palm_half[0]) & ~fm)
-    qs = q_i // n
-    q_b = q_i + (2 * n) * qs + n
-    qb, qe = flat[q_b], flat[q_b + n]
-    qz = (r[:, 2, 1, None] * qb + r[:, 2, 2, None] * qe).reshape(-1)
-    keep = np.flatnonzero(qz >= z_palm)
-    qy = (r[:, 1, 1, None] * qb + r[:, 1, 2, None] * qe).reshape(-1)
-    return _Points(
-        y=y.reshape(-1), z=z.reshape(-1), grp=(base + fs[None, :]).reshape(-1), pt=np.tile(fp, k),
-        palm_y=qy[keep], palm_z=qz[keep], palm_grp=(base + qs[None, :]).reshape(-1)[keep],
-    )
+    return _Slabs(np.ascontiguousarray(loc), *(np.ascontiguousarray(r[:, i, j]) for i, j in
+                                              ((1, 1), (1, 2), (2, 1), (2, 2))))
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiled kernels: single-threaded, float32 arithmetic exactly as the numpy expressions they
+# replace (numpy compares float32 arrays with a Python float in float32, so the thresholds come
+# in as np.float32), points visited in the order the numpy code stored them.
+
+_Fn = TypeVar("_Fn", bound=Callable[..., Any])
+
+
+def _kernel(f: _Fn) -> _Fn:
+    """``numba.njit(cache=True, nogil=True)``: compiled once per machine (cached in __pycache__),
+    no threads of its own, the Python signature kept for the type checker."""
+    return cast(_Fn, numba.njit(cache=True, nogil=True)(f))
+
+
+@_kernel
+def _bin_of32(y: Any, y0: Any, inv_bin: Any, top: Any) -> int:
+    v = (y - y0) * inv_bin
+    if v < 0.0:
+        v = np.float32(0.0)
+    v = min(v, top)
+    return int(v)
+
+
+@_kernel
+def _k_slab_maxima(loc, ryy, ryz, rzy, rzz, half_x, palm_hx, z_palm, y0, inv_bin, nb):  # noqa: PLR0917
+    """Per (group, bin) the highest finger-slab point (zf) and the highest point that the palm or
+    the fingers meet (zp), of the pass-1 groups (:class:`_Slabs`)."""
+    s, n, k = loc.shape[0], loc.shape[2], ryy.shape[0]
+    top = np.float32(nb - 1)
+    zf = np.full((k * s, nb), -np.inf, np.float32)
+    zq = np.full((k * s, nb), -np.inf, np.float32)
+    for si in range(s):
+        for p in range(n):
+            a = abs(loc[si, 0, p])
+            finger = a <= half_x
+            if not finger and not a <= palm_hx:
+                continue
+            b, e = loc[si, 1, p], loc[si, 2, p]
+            for o in range(k):
+                z = rzy[o] * b + rzz[o] * e
+                if not finger and not z >= z_palm:
+                    continue
+                bi = _bin_of32(ryy[o] * b + ryz[o] * e, y0, inv_bin, top)
+                g = o * s + si
+                if finger:
+                    zf[g, bi] = max(zf[g, bi], z)
+                elif z > zq[g, bi]:
+                    zq[g, bi] = z
+    return zf, np.maximum(zf, zq)
+
+
+@_kernel
+def _k_points_maxima(y, z, grp, palm_y, palm_z, palm_grp, groups, y0, inv_bin, nb):  # noqa: PLR0917
+    """:func:`_k_slab_maxima` of cropped points (:class:`_Points`)."""
+    top = np.float32(nb - 1)
+    zf = np.full((groups, nb), -np.inf, np.float32)
+    for i in range(y.shape[0]):
+        bi = _bin_of32(y[i], y0, inv_bin, top)
+        zf[grp[i], bi] = max(zf[grp[i], bi], z[i])
+    zp = zf.copy()
+    for i in range(palm_y.shape[0]):
+        bi = _bin_of32(palm_y[i], y0, inv_bin, top)
+        zp[palm_grp[i], bi] = max(zp[palm_grp[i], bi], palm_z[i])
+    return zf, zp
+
+
+@_kernel
+def _k_slab_pick(loc, ryy, ryz, rzy, rzz, half_x, sel, pick, c32, d32, half, tip, z_top, y0, inv_bin, nb):  # noqa: PLR0917
+    """The finger-slab points of the viable pass-1 groups (sel: group → row, −1 if none) in picked
+    bins and between the pads: row, y relative to the row's hand centre c32, z, cloud index."""
+    s, n, k = loc.shape[0], loc.shape[2], ryy.shape[0]
+    top = np.float32(nb - 1)
+    slab = np.empty((s, n), np.int64)  # per sample, its finger-slab points
+    cnt = np.zeros(s, np.int64)
+    for si in range(s):
+        for p in range(n):
+            if abs(loc[si, 0, p]) <= half_x:
+                slab[si, cnt[si]] = p
+                cnt[si] += 1
+    cap = 0
+    for g in range(k * s):
+        if sel[g] >= 0:
+            cap += cnt[g % s]
+    bj, by = np.empty(cap, np.int64), np.empty(cap, np.float32)
+    bz, bp = np.empty(cap, np.float32), np.empty(cap, np.int64)
+    m = 0
+    for o in range(k):
+        cy, cz, dy, dz = ryy[o], ryz[o], rzy[o], rzz[o]
+        for si in range(s):
+            g = o * s + si
+            r = sel[g]
+            if r < 0:
+                continue
+            c, d = c32[r], d32[r]
+            for i in range(cnt[si]):
+                p = slab[si, i]
+                b, e = loc[si, 1, p], loc[si, 2, p]
+                y = cy * b + cz * e
+                if not pick[g, _bin_of32(y, y0, inv_bin, top)]:
+                    continue
+                z = dy * b + dz * e
+                yr = y - c
+                if abs(yr) < half and z + d >= tip and z <= z_top:
+                    bj[m], by[m], bz[m], bp[m] = r, yr, z, p
+                    m += 1
+    return bj[:m], by[:m], bz[:m], bp[:m]
+
+
+@_kernel
+def _k_points_pick(y, z, grp, pt, sel, pick, c32, d32, half, tip, z_top, y0, inv_bin, nb):  # noqa: PLR0917
+    """:func:`_k_slab_pick` of cropped points (:class:`_Points`)."""
+    top = np.float32(nb - 1)
+    cap = y.shape[0]
+    bj, by = np.empty(cap, np.int64), np.empty(cap, np.float32)
+    bz, bp = np.empty(cap, np.float32), np.empty(cap, np.int64)
+    m = 0
+    for i in range(cap):
+        g = grp[i]
+        r = sel[g]
+        if r < 0 or not pick[g, _bin_of32(y[i], y0, inv_bin, top)]:
+            continue
+        yr = y[i] - c32[r]
+        if abs(yr) < half and z[i] + d32[r] >= tip and z[i] <= z_top:
+            bj[m], by[m], bz[m], bp[m] = r, yr, z[i], pt[i]
+            m += 1
+    return bj[:m], by[:m], bz[:m], bp[:m]
+
+
+@_kernel
+def _k_crop(c, n, g0, half_x, palm_hx, z_fin, z_palm):  # noqa: PLR0917
+    """The finger-slab and palm points of a chunk of groups; c: (3, groups · n) hand-frame x, y, z."""
+    tot = c.shape[1]
+    f_y, f_z = np.empty(tot, np.float32), np.empty(tot, np.float32)
+    f_g, f_p = np.empty(tot, np.int64), np.empty(tot, np.int64)
+    q_y, q_z, q_g = np.empty(tot, np.float32), np.empty(tot, np.float32), np.empty(tot, np.int64)
+    nf = nq = 0
+    for i in range(tot):
+        a = abs(c[0, i])
+        z = c[2, i]
+        if a <= half_x:
+            if z >= z_fin:
+                f_y[nf], f_z[nf], f_g[nf], f_p[nf] = c[1, i], z, i // n + g0, i % n
+                nf += 1
+        elif a <= palm_hx and z >= z_palm:
+            q_y[nq], q_z[nq], q_g[nq] = c[1, i], z, i // n + g0
+            nq += 1
+    return f_y[:nf].copy(), f_z[:nf].copy(), f_g[:nf].copy(), f_p[:nf].copy(), q_y[:nq].copy(), q_z[:nq].copy(), q_g[:nq].copy()
 
 
 def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Points:
@@ -362,13 +507,7 @@ def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Point
         a = axes[g0 : g0 + step]
         w = np.concatenate([a, -np.einsum("gij,gj->gi", a, origin[g0 : g0 + step])[..., None]], axis=2)
         c = (np.ascontiguousarray(w.transpose(1, 0, 2), np.float32).reshape(-1, 4) @ p1).reshape(3, -1)
-        x, y, z = c[0], c[1], c[2]
-        ax = np.abs(x)
-        fm = ax <= geo.half_x
-        q = np.flatnonzero((ax <= geo.palm_half[0]) & (z >= z_palm) & ~fm)
-        f = np.flatnonzero(fm & (z >= z_fin))
-        fg, fp = np.divmod(f, n)
-        out.append((y[f], z[f], fg + g0, fp, y[q], z[q], q // n + g0))
+        out.append(_k_crop(c, n, g0, *_f32(geo.half_x, geo.palm_half[0], z_fin, z_palm)))
     if not out:
         e32, ei = np.zeros(0, np.float32), np.zeros(0, np.int64)
         return _Points(e32, e32, ei, ei, e32, e32, ei)
@@ -376,10 +515,15 @@ def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Point
     return _Points(*cols)
 
 
-def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerConfig) -> _Found:
+def _f32(*v: float) -> tuple[np.float32, ...]:
+    """Thresholds for the kernels, rounded as numpy rounds a Python float met by a float32 array."""
+    return tuple(np.float32(x) for x in v)
+
+
+def _search(pts: _Points | _Slabs, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerConfig) -> _Found:
     """Outer grasps of groups (inner ones: :func:`_search_inner`): axes (groups, 3, 3) each hand's
     rows X, Y, Z in the object frame; pts their points in the hand frames, origin at the group's
-    sample point, sorted by group."""
+    sample point, sorted by group (or pass 1's slabs, rotated on the fly)."""
     groups = len(axes)
     d_lo, d_hi = geo.depth_range
 
@@ -389,17 +533,15 @@ def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerC
     y0 = -reach - 2.0 * _BIN
     nb = int(np.ceil(2.0 * (reach + 2.0 * _BIN) / _BIN)) + 1
 
-    def bins(y: F32) -> NDArray[np.int32]:
-        v = (y - y0) * (1.0 / _BIN)
-        return np.minimum(np.maximum(v, 0.0, out=v), nb - 1, out=v).astype(np.int32)
-
-    # the highest point per (group, bin); the points come sorted by group, so the scatter is local
-    cells = pts.grp * nb + bins(pts.y)
-    zf = np.full(groups * nb, -np.inf, np.float32)
-    np.maximum.at(zf, cells, pts.z)
-    zp = zf.copy()
-    np.maximum.at(zp, pts.palm_grp * nb + bins(pts.palm_y), pts.palm_z)
-    zf2, zp2 = zf.reshape(groups, nb), zp.reshape(groups, nb)
+    y0_32, inv_bin = _f32(y0, 1.0 / _BIN)
+    # the highest point per (group, bin): of the fingers' slab (zf2), of fingers and palm (zp2)
+    if isinstance(pts, _Slabs):
+        slab = (pts.loc, pts.ryy, pts.ryz, pts.rzy, pts.rzz)
+        hx, phx, zpf = _f32(geo.half_x, geo.palm_half[0], _z_floors(geo)[1])
+        zf2, zp2 = _k_slab_maxima(*slab, hx, phx, zpf, y0_32, inv_bin, nb)
+    else:
+        zf2, zp2 = _k_points_maxima(pts.y, pts.z, pts.grp, pts.palm_y, pts.palm_z, pts.palm_grp, groups,
+                                    y0_32, inv_bin, nb)
     ph = geo.palm_half[1]
 
     def bin_of(v: F64 | float) -> Any:
@@ -469,13 +611,15 @@ def _search(pts: _Points, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerC
     pick = np.zeros((groups, nb), bool)
     pick[rows] = ((bi >= r_lo[:, None]) & (bi <= lim_lo[:, None])) | (
         (bi >= lim_hi[:, None]) & (bi <= r_hi[:, None]))
-    ix = np.flatnonzero(pick.ravel()[cells])
-    sel = np.full(groups, n, dtype=np.int64)
+    sel = np.full(groups, -1, dtype=np.int64)
     sel[rows] = np.arange(n)
-    j, y_n, z_n, pt = sel[pts.grp[ix]], pts.y[ix], pts.z[ix], pts.pt[ix]
-    yr = y_n - c32[j]
-    m = np.flatnonzero((np.abs(yr) < half) & (z_n + d32[j] >= geo.tip_z) & (z_n <= geo.palm_z - d_lo))
-    j, yy, z0, pt = j[m], yr[m].astype(float), z_n[m].astype(float), pt[m]
+    # the picked points between the pads at some depth: row, y from the hand centre, z, cloud index
+    tests = (sel, pick, c32, d32, *_f32(half, geo.tip_z, geo.palm_z - d_lo), y0_32, inv_bin, nb)
+    if isinstance(pts, _Slabs):
+        j, yr, z_n, pt = _k_slab_pick(*slab, np.float32(geo.half_x), *tests)
+    else:
+        j, yr, z_n, pt = _k_points_pick(pts.y, pts.z, pts.grp, pts.pt, *tests)
+    yy, z0 = yr.astype(float), z_n.astype(float)
     ctx: dict[str, Any] = {"n": n, "ymat": axes[rows, 1], "ny_of": nrm[pt], "counted": counted, "geo": geo,
                            "cfg": cfg}
     # move the pads along Z onto the first contacts, within the free range
