@@ -656,33 +656,63 @@ def _contacts(
     axis (object frame) and mean z. j: group row of each point (sorted); yy, zz: its g_ref y, z;
     ny_of: its normal (object frame); counted: groups known to hold min_points between the pads
     (the others bring all their points)."""
-    inside = np.flatnonzero((zz >= geo.tip_z) & (zz <= geo.palm_z))
-    j, yy, zz, nrm = j[inside], yy[inside], zz[inside], ny_of[inside]
-    lo = _reduce_groups(np.minimum, yy, j, n, np.inf)
-    hi = _reduce_groups(np.maximum, yy, j, n, -np.inf)
-    good = counted | (np.bincount(j, minlength=n) >= cfg.min_points)
-    good &= np.isfinite(lo)
-    # antipodal: on each side the points the pads touch first (within contact_tol of the extreme)
-    # mostly lie within contact_cone_deg of ±Y, and the mean normal of those within antipodal_deg
-    cos_a = np.cos(np.deg2rad(cfg.antipodal_deg))
-    cos_c = np.cos(np.deg2rad(cfg.contact_cone_deg))
+    cos_a = float(np.cos(np.deg2rad(cfg.antipodal_deg)))
+    cos_c = float(np.cos(np.deg2rad(cfg.contact_cone_deg)))
+    return cast(
+        tuple[F64, F64, NDArray[np.bool_], F64, F64],
+        _k_contacts(j, yy, zz, np.ascontiguousarray(ny_of), np.ascontiguousarray(ymat), counted, n,
+                    geo.tip_z, geo.palm_z, cfg.min_points, cfg.contact_tol, cos_a, cos_c),
+    )
+
+
+@_kernel
+def _k_contacts(j, yy, zz, nrm, ymat, counted, n, tip, palm, min_points, tol, cos_a, cos_c):  # noqa: PLR0917
+    """:func:`_contacts`: the points between the palm and the fingertips (tip ≤ z ≤ palm); on each
+    side the points within tol of the extreme (the first contacts) mostly lie within the cone
+    (cos_c) of ±Y, and the mean normal of those within cos_a. Sums run in the points' order."""
+    lo, hi = np.full(n, np.inf), np.full(n, -np.inf)
+    num = np.zeros(n, np.int64)
+    for i in range(j.shape[0]):
+        if zz[i] >= tip and zz[i] <= palm:
+            r = j[i]
+            lo[r] = min(lo[r], yy[i])
+            hi[r] = max(hi[r], yy[i])
+            num[r] += 1
+    good = np.empty(n, np.bool_)
+    for r in range(n):
+        good[r] = (counted[r] or num[r] >= min_points) and np.isfinite(lo[r])
     axis = np.zeros((n, 3))
     zsum, zcnt = np.zeros(n), np.zeros(n)
-    for side, edge in ((1.0, hi), (-1.0, lo)):
-        at = np.flatnonzero(np.abs(yy - edge[j]) <= cfg.contact_tol)
-        ja, nf = j[at], nrm[at].astype(float)
-        ny = np.einsum("ni,ni->n", nf, ymat[ja])
-        facing = side * ny >= cos_c
-        cnt = np.bincount(ja, minlength=n)
-        good &= 2 * np.bincount(ja, facing, minlength=n) >= cnt
-        jf, nf = ja[facing], nf[facing]
-        mean = np.stack([np.bincount(jf, nf[:, i], minlength=n) for i in range(3)], axis=1).astype(float)
-        mean *= side / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
-        good &= np.einsum("ni,ni->n", mean, ymat) >= cos_a
-        axis += mean  # the antipodal axis: mean contact normal on +Y minus that on −Y
-        zsum += np.bincount(ja, zz[at], minlength=n) / np.maximum(cnt, 1)
-        zcnt += cnt > 0
-    return lo, hi, good, axis, zsum / np.maximum(zcnt, 1)
+    for side in (1.0, -1.0):
+        edge = hi if side > 0.0 else lo
+        cnt, nfac = np.zeros(n, np.int64), np.zeros(n, np.int64)
+        mean, zs = np.zeros((n, 3)), np.zeros(n)
+        for i in range(j.shape[0]):
+            r = j[i]
+            if not (zz[i] >= tip and zz[i] <= palm and abs(yy[i] - edge[r]) <= tol):
+                continue
+            cnt[r] += 1
+            zs[r] += zz[i]
+            n0, n1, n2 = np.float64(nrm[i, 0]), np.float64(nrm[i, 1]), np.float64(nrm[i, 2])
+            if side * (n0 * ymat[r, 0] + n1 * ymat[r, 1] + n2 * ymat[r, 2]) >= cos_c:
+                nfac[r] += 1
+                mean[r, 0] += n0
+                mean[r, 1] += n1
+                mean[r, 2] += n2
+        for r in range(n):
+            m0, m1, m2 = mean[r, 0], mean[r, 1], mean[r, 2]
+            f = side / max(np.sqrt(m0 * m0 + m1 * m1 + m2 * m2), 1e-12)
+            m0, m1, m2 = m0 * f, m1 * f, m2 * f
+            good[r] = (good[r] and 2 * nfac[r] >= cnt[r]
+                       and m0 * ymat[r, 0] + m1 * ymat[r, 1] + m2 * ymat[r, 2] >= cos_a)
+            axis[r, 0] += m0  # the antipodal axis: mean contact normal on +Y minus that on −Y
+            axis[r, 1] += m1
+            axis[r, 2] += m2
+            zsum[r] += zs[r] / max(cnt[r], 1)
+            zcnt[r] += 1.0 if cnt[r] > 0 else 0.0
+    for r in range(n):
+        zsum[r] /= max(zcnt[r], 1.0)
+    return lo, hi, good, axis, zsum
 
 
 def _window_max(a: NDArray[np.float32], rows: I64, b0: Any, b1: Any) -> F64:
