@@ -555,18 +555,14 @@ def _search(pts: _Points | _Slabs, axes: F64, nrm: F32, geo: _ModeGeometry, cfg:
         top_p = _window_max(zp2, rows, bin_of(centre - ph), bin_of(centre + ph))
         return np.asarray(np.minimum(geo.tip_z - top, geo.palm_z - top_p))
 
-    def free_depth_at(c: float) -> F64:
-        """free_depth of every group's hand at the same centre c: plain slices of the bins."""
-        def span_max(a: NDArray[np.float32], lo: float, hi: float) -> F64:
-            b0, b1 = (int(np.clip(bin_of(v), 0, nb - 1)) for v in (c + lo, c + hi))
-            return np.asarray(a[:, b0 : b1 + 1].max(axis=1), float)
-
-        top = np.max([span_max(zf2, lo, hi) for lo, hi in geo.finger_bands], axis=0)
-        return np.asarray(np.minimum(geo.tip_z - top, geo.palm_z - span_max(zp2, -ph, ph)))
-
     rows_all = np.arange(groups)
     pl = geo.placements
-    deep = np.stack([free_depth_at(float(c)) for c in pl], axis=1)  # (groups, p)
+    # free_depth of every group's hand at every placement: bin spans (placement, finger band)
+    spans = [[np.clip(bin_of(float(c) + v), 0, nb - 1) for lo, hi in geo.finger_bands for v in (lo, hi)]
+             for c in pl]
+    fb = np.array([[sp[0::2], sp[1::2]] for sp in spans], np.int64)  # (p, 2, bands)
+    pb = np.array([[np.clip(bin_of(float(c) + v), 0, nb - 1) for v in (-ph, ph)] for c in pl], np.int64)
+    deep = _k_free_depths(zf2, zp2, fb, pb, geo.tip_z, geo.palm_z)  # (groups, p)
     free = deep > d_lo
     nfree = free.sum(axis=1)
     ok = nfree > 0
@@ -585,32 +581,13 @@ def _search(pts: _Points | _Slabs, axes: F64, nrm: F32, geo: _ModeGeometry, cfg:
     half = geo.finger_bands[0][0]  # inner face of the left finger, clearance included
     c32, d32 = c0.astype(np.float32), d.astype(np.float32)
     e_lo, e_hi = bin_of(c0 - half), bin_of(c0 + half)  # (partial) bins at the region's edges
-    width_b = int((e_hi - e_lo).max()) + 1 if n else 1
-    idx = e_lo[:, None] + np.arange(width_b)[None, :]
-    vals = zf2[rows[:, None], np.clip(idx, 0, nb - 1)]
     # A bin holds a point between the fingers iff its highest point is high enough: both z tests
-    # below are monotone in z. Bins two or more inside the region's edges lie wholly inside. At
-    # the shallowest depth d_lo the fewest bins qualify, so its first and last sure bins bound
-    # the extremes at any depth the contact pass below may move the pads to.
-    high = (vals + d32[:, None]) >= geo.tip_z  # the depth the pads may go to
-    in_r = (idx >= e_lo[:, None]) & (idx <= e_hi[:, None])
-    sure = (idx >= e_lo[:, None] + 2) & (idx <= e_hi[:, None] - 2)
-    q = sure & high & ((vals.astype(float) + d_lo) >= geo.tip_z)
-    nq = q.sum(axis=1)
-    b1 = e_lo + np.argmax(q, axis=1)
-    b2 = e_lo + width_b - 1 - np.argmax(q[:, ::-1], axis=1)
-    a = high & in_r  # no bin before the first of these nor after the last holds a point between
-    a1 = e_lo + np.argmax(a, axis=1) - 1  # minus one: bins from float32 y may be one off at an edge
-    a2 = e_lo + width_b - np.argmax(a[:, ::-1], axis=1)
+    # are monotone in z. Bins two or more inside the region's edges lie wholly inside. At the
+    # shallowest depth d_lo the fewest bins qualify, so its first and last sure bins bound the
+    # extremes at any depth the contact pass below may move the pads to (:func:`_k_pick_bins`).
     tb = int(np.ceil(cfg.contact_tol / _BIN)) + 1  # bins the first contacts span beyond the extreme's
-    counted = nq >= cfg.min_points  # enough sure points at any depth; else take the whole region
-    lim_lo, lim_hi = np.where(counted, b1 + tb, a2), np.where(counted, b2 - tb, a1)
-    r_lo, r_hi = a1, a2
-    # the bins picked per group, as a (group, bin) table that the points' cells index
-    bi = np.arange(nb)[None, :]
-    pick = np.zeros((groups, nb), bool)
-    pick[rows] = ((bi >= r_lo[:, None]) & (bi <= lim_lo[:, None])) | (
-        (bi >= lim_hi[:, None]) & (bi <= r_hi[:, None]))
+    pick, counted = _k_pick_bins(zf2, rows, e_lo, e_hi, d32, d_lo, np.float32(geo.tip_z), geo.tip_z,
+                                 cfg.min_points, tb, groups)
     sel = np.full(groups, -1, dtype=np.int64)
     sel[rows] = np.arange(n)
     # the picked points between the pads at some depth: row, y from the hand centre, z, cloud index
@@ -716,15 +693,88 @@ def _k_contacts(j, yy, zz, nrm, ymat, counted, n, tip, palm, min_points, tol, co
 
 
 def _window_max(a: NDArray[np.float32], rows: I64, b0: Any, b1: Any) -> F64:
-    """max of a[rows, b0:b1+1] per row; b0, b1 scalars or per-row arrays of bin indices."""
+    """max of a[rows, b0:b1+1] per row (−inf where empty); b0, b1 scalars or per-row bin indices."""
     nb = a.shape[1]
-    b0 = np.clip(np.broadcast_to(b0, rows.shape), 0, nb - 1)
-    b1 = np.clip(np.broadcast_to(b1, rows.shape), 0, nb - 1)
-    width = int((b1 - b0).max()) + 1 if b0.size else 1
-    idx = b0[:, None] + np.arange(width)[None, :]
-    vals = a[rows[:, None], np.minimum(idx, nb - 1)]
-    vals = np.where(idx <= b1[:, None], vals, -np.inf)
-    return np.asarray(vals.max(axis=1, initial=-np.inf), float)
+    b0 = np.clip(np.broadcast_to(b0, rows.shape), 0, nb - 1).astype(np.int64)
+    b1 = np.clip(np.broadcast_to(b1, rows.shape), 0, nb - 1).astype(np.int64)
+    return cast(F64, _k_window_max(a, np.ascontiguousarray(rows, np.int64), b0, b1))
+
+
+@_kernel
+def _k_pick_bins(zf, rows, e_lo, e_hi, d32, d_lo, tip32, tip, min_points, tb, groups):  # noqa: PLR0917
+    """The bins whose points the contact tests of each viable group (rows, at depth d32 and d_lo)
+    need, as a (groups, nb) table, and the groups counted to hold min_points at any depth.
+
+    Per row, over the bins e_lo + t, t < the widest region's bins: high, the bin's highest point
+    reaches the fingertips at depth d32 (float32, as numpy adds them); a, high and within
+    [e_lo, e_hi]; q, high, two or more bins inside the edges and reaching them at d_lo. The bins
+    from a's first − 1 to its last + 1 (float32 y may be one bin off at an edge) hold every point
+    between the pads; of those, only the ones within tb of q's first and last bin matter when q
+    counts min_points (the extremes lie within them), else all."""
+    n, nb = rows.shape[0], zf.shape[1]
+    width_b = 1
+    for i in range(n):
+        width_b = max(width_b, e_hi[i] - e_lo[i] + 1)
+    pick = np.zeros((groups, nb), np.bool_)
+    counted = np.empty(n, np.bool_)
+    for i in range(n):
+        r, lo_i, hi_i = rows[i], e_lo[i], e_hi[i]
+        nq, q1, q2, a1, a2 = 0, -1, -1, -1, -1
+        for t in range(width_b):
+            b = lo_i + t
+            v = zf[r, min(max(b, 0), nb - 1)]
+            if not v + d32[i] >= tip32:
+                continue
+            if lo_i <= b <= hi_i:
+                a1 = t if a1 < 0 else a1
+                a2 = t
+            if lo_i + 2 <= b <= hi_i - 2 and np.float64(v) + d_lo >= tip:
+                nq += 1
+                q1 = t if q1 < 0 else q1
+                q2 = t
+        b1 = lo_i + (q1 if q1 >= 0 else 0)
+        b2 = lo_i + (q2 if q2 >= 0 else width_b - 1)
+        r_lo = lo_i + (a1 if a1 >= 0 else 0) - 1
+        r_hi = lo_i + (a2 + 1 if a2 >= 0 else width_b)
+        counted[i] = nq >= min_points
+        lim_lo, lim_hi = (b1 + tb, b2 - tb) if counted[i] else (r_hi, r_lo)
+        for b in range(max(r_lo, 0), min(lim_lo, nb - 1) + 1):
+            pick[r, b] = True
+        for b in range(max(lim_hi, 0), min(r_hi, nb - 1) + 1):
+            pick[r, b] = True
+    return pick, counted
+
+
+@_kernel
+def _k_window_max(a, rows, b0, b1):
+    """:func:`_window_max`."""
+    out = np.full(rows.shape[0], -np.inf)
+    for i in range(rows.shape[0]):
+        m = np.float32(-np.inf)
+        for b in range(b0[i], b1[i] + 1):
+            m = max(m, a[rows[i], b])
+        out[i] = m
+    return out
+
+
+@_kernel
+def _k_free_depths(zf, zp, fb, pb, tip, palm):  # noqa: PLR0917
+    """Per group and placement, the deepest origin depth at which the hand stays free: the
+    fingertips (tip) below the highest point over the finger bands' bins fb[p, 0, band] ..
+    fb[p, 1, band] of zf, the palm face (palm) below the highest over pb[p, 0] .. pb[p, 1] of zp."""
+    groups, npl = zf.shape[0], fb.shape[0]
+    deep = np.empty((groups, npl))
+    for g in range(groups):
+        for k in range(npl):
+            top = np.float32(-np.inf)
+            for band in range(fb.shape[2]):
+                for b in range(fb[k, 0, band], fb[k, 1, band] + 1):
+                    top = max(top, zf[g, b])
+            top_p = np.float32(-np.inf)
+            for b in range(pb[k, 0], pb[k, 1] + 1):
+                top_p = max(top_p, zp[g, b])
+            deep[g, k] = min(tip - np.float64(top), palm - np.float64(top_p))
+    return deep
 
 
 # ---------------------------------------------------------------------------------------------
