@@ -8,7 +8,12 @@ Prints, per object: cloud points, samples, viable candidates (outer/inner), seco
 [mm], the ratio to GPD's C++ candidate generator measured on this machine (~4,800/s, 3 mm voxels)
 and to the goal (20,000/s). With --baseline, the same table for ``pbss_engine/sampling.py`` as it was
 at that git revision (the first vectorised sampler by default), timed interleaved with the current
-one in the same run, and the speed-up between them.
+one in the same run, the speed-up between them and whether their candidates are identical.
+
+Every sampler runs once on each object before it is timed (warm-up: numba compiles its kernels or
+loads them from its cache on first use), so the cand/s figures exclude start-up. The start-up is
+reported on its own: the first call in a fresh process with the kernel cache as it is (cold start),
+and with an empty cache (compiling every kernel).
 """
 
 from __future__ import annotations
@@ -19,9 +24,11 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
     os.environ[_var] = "1"  # one core: set before numpy is imported
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import logging  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 import types  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -29,11 +36,13 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # time this checkout's sampler, whichever one is installed
+
 from pbss_engine import sampling  # noqa: E402
 from pbss_engine.gripper import load_gripper  # noqa: E402
 from pbss_engine.mesh import load_mesh  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
 EGAD = (ROOT / "../shared/data/egad_eval").resolve()
 GPD_PER_S = 4800.0  # GPD's C++ candidate generator on one core here, 3 mm voxels
 GOAL_PER_S = 20000.0  # the issue's goal: 4x GPD
@@ -50,6 +59,48 @@ def reference_module(rev: str) -> types.ModuleType:
     sys.modules[mod.__name__] = mod  # dataclasses look their module up
     exec(compile(src, f"{rev}:pbss_engine/sampling.py", "exec"), mod.__dict__)
     return mod
+
+
+_COLD = """
+import logging, sys, time
+t0 = time.perf_counter()
+sys.path.insert(0, {root!r})
+from pbss_engine import sampling
+from pbss_engine.gripper import load_gripper
+from pbss_engine.mesh import load_mesh
+logging.disable(logging.WARNING)
+hand = load_gripper({gripper!r}).geometry
+obj = load_mesh({obj!r}, fit_opening=hand.max_opening)
+cfg = sampling.SamplerConfig(grasp_mode={mode!r})
+t1 = time.perf_counter()
+sampling.search_candidates(obj.mesh, hand, cfg)
+t2 = time.perf_counter()
+sampling.search_candidates(obj.mesh, hand, cfg)
+t3 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2)
+"""
+
+
+def cold_start(obj: Path, gripper: str, mode: str, *, empty_cache: bool) -> tuple[float, float, float]:
+    """(import + setup, first call, second call) [s] of the current sampler in a fresh process;
+    empty_cache: numba compiles every kernel (NUMBA_CACHE_DIR pointed at an empty folder)."""
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory() as tmp:
+        if empty_cache:
+            env["NUMBA_CACHE_DIR"] = tmp
+        code = _COLD.format(root=str(ROOT), gripper=gripper, obj=str(obj), mode=mode)
+        out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, env=env)
+    a, b, c = (float(v) for v in out.stdout.split())
+    return a, b, c
+
+
+def same_candidates(a: Any, b: Any) -> str:
+    """'identical' when both results hold the same candidates (ids, poses, widths), else what differs."""
+    ja = [json.dumps(c.to_json()) for c in a.candidates]
+    jb = [json.dumps(c.to_json()) for c in b.candidates]
+    if ja == jb:
+        return "identical"
+    return f"DIFFERENT ({len(ja)} vs {len(jb)}, {len(set(ja) ^ set(jb))} not in both)"
 
 
 def row(name: str, res: Any, best: float) -> str:
@@ -92,15 +143,19 @@ def main() -> int:
     tot_n = dict.fromkeys(impls, 0)
     tot_t = dict.fromkeys(impls, 0.0)
     lines: dict[str, list[str]] = {k: [] for k in impls}
+    same: list[str] = []
     for name in args.objects:
         obj = load_mesh(EGAD / f"{name}.obj", fit_opening=hand.max_opening)
         best = dict.fromkeys(impls, float("inf"))
         res: dict[str, Any] = {}
+        for k, m in impls.items():  # warm-up, untimed: kernels compiled or loaded from the cache
+            m.search_candidates(obj.mesh, hand, cfgs[k])
         for _ in range(args.repeats):  # interleaved, so both see the same machine load
             for k, m in impls.items():
                 t0 = time.perf_counter()
                 res[k] = m.search_candidates(obj.mesh, hand, cfgs[k])
                 best[k] = min(best[k], time.perf_counter() - t0)
+        same.extend(f"{name}: {same_candidates(res['current'], res[k])}" for k in impls if k != "current")
         for k in impls:
             tot_n[k] += len(res[k].candidates)
             tot_t[k] += best[k]
@@ -119,6 +174,13 @@ def main() -> int:
             rc, rr = tot_n["current"] / tot_t["current"], tot_n[k] / tot_t[k]
             print(f"\ncurrent vs {k}: {rc / rr:.2f}x candidates/s, {tot_t[k] / tot_t['current']:.2f}x less time, "
                   f"{tot_n['current']} vs {tot_n[k]} candidates")
+            print("candidates, current vs reference: " + "; ".join(same))
+    print("\ntimes above: warm (each sampler ran once per object before timing)")
+    first = EGAD / f"{args.objects[0]}.obj"
+    for empty, what in ((False, "kernel cache as it is"), (True, "empty kernel cache, compiling")):
+        setup, call1, call2 = cold_start(first, args.gripper, args.grasp_mode, empty_cache=empty)
+        print(f"cold start ({what}), fresh process, {args.objects[0]}: import+setup {setup:.2f} s, "
+              f"first call {call1:.2f} s, second {call2:.2f} s -> start-up {call1 - call2:.2f} s")
     return 0
 
 
