@@ -377,23 +377,30 @@ def _k_slab_maxima(loc, ryy, ryz, rzy, rzz, half_x, palm_hx, z_palm, y0, inv_bin
     top = np.float32(nb - 1)
     zf = np.full((k * s, nb), -np.inf, np.float32)
     zq = np.full((k * s, nb), -np.inf, np.float32)
+    fb, fe = np.empty(n, np.float32), np.empty(n, np.float32)  # one sample's finger-slab points
+    qb, qe = np.empty(n, np.float32), np.empty(n, np.float32)  # ... and its palm-only points
     for si in range(s):
+        nf = nq = 0
         for p in range(n):
             a = abs(loc[si, 0, p])
-            finger = a <= half_x
-            if not finger and not a <= palm_hx:
-                continue
-            b, e = loc[si, 1, p], loc[si, 2, p]
-            for o in range(k):
-                z = rzy[o] * b + rzz[o] * e
-                if not finger and not z >= z_palm:
-                    continue
-                bi = _bin_of32(ryy[o] * b + ryz[o] * e, y0, inv_bin, top)
-                g = o * s + si
-                if finger:
-                    zf[g, bi] = max(zf[g, bi], z)
-                elif z > zq[g, bi]:
-                    zq[g, bi] = z
+            if a <= half_x:
+                fb[nf], fe[nf] = loc[si, 1, p], loc[si, 2, p]
+                nf += 1
+            elif a <= palm_hx:
+                qb[nq], qe[nq] = loc[si, 1, p], loc[si, 2, p]
+                nq += 1
+        for o in range(k):  # one group's row at a time
+            cy, cz, dy, dz = ryy[o], ryz[o], rzy[o], rzz[o]
+            row_f, row_q = zf[o * s + si], zq[o * s + si]
+            for i in range(nf):
+                z = dy * fb[i] + dz * fe[i]
+                bi = _bin_of32(cy * fb[i] + cz * fe[i], y0, inv_bin, top)
+                row_f[bi] = max(row_f[bi], z)
+            for i in range(nq):
+                z = dy * qb[i] + dz * qe[i]
+                if z >= z_palm:
+                    bi = _bin_of32(cy * qb[i] + cz * qe[i], y0, inv_bin, top)
+                    row_q[bi] = max(row_q[bi], z)
     return zf, np.maximum(zf, zq)
 
 
@@ -558,11 +565,16 @@ def _search(pts: _Points | _Slabs, axes: F64, nrm: F32, geo: _ModeGeometry, cfg:
     rows_all = np.arange(groups)
     pl = geo.placements
     # free_depth of every group's hand at every placement: bin spans (placement, finger band)
-    spans = [[np.clip(bin_of(float(c) + v), 0, nb - 1) for lo, hi in geo.finger_bands for v in (lo, hi)]
-             for c in pl]
-    fb = np.array([[sp[0::2], sp[1::2]] for sp in spans], np.int64)  # (p, 2, bands)
-    pb = np.array([[np.clip(bin_of(float(c) + v), 0, nb - 1) for v in (-ph, ph)] for c in pl], np.int64)
-    deep = _k_free_depths(zf2, zp2, fb, pb, geo.tip_z, geo.palm_z)  # (groups, p)
+    def windows(bands: Any) -> tuple[I64, I64]:
+        """The bins b0..b1 of each (placement, band) window, as the segments between all the
+        windows' edges (breakpoints) and per window its first and past-the-last segment."""
+        b = np.array([[[np.clip(bin_of(float(c) + v), 0, nb - 1) for v in band] for band in bands] for c in pl],
+                     np.int64)  # (p, bands, 2) first and last bin
+        b[..., 1] += 1
+        edges = np.unique(b)
+        return edges, np.searchsorted(edges, b).astype(np.int64)
+
+    deep = _k_free_depths(zf2, zp2, *windows(geo.finger_bands), *windows(((-ph, ph),)), geo.tip_z, geo.palm_z)
     free = deep > d_lo
     nfree = free.sum(axis=1)
     ok = nfree > 0
@@ -758,21 +770,34 @@ def _k_window_max(a, rows, b0, b1):
 
 
 @_kernel
-def _k_free_depths(zf, zp, fb, pb, tip, palm):  # noqa: PLR0917
+def _k_free_depths(zf, zp, f_edges, f_win, p_edges, p_win, tip, palm):  # noqa: PLR0917
     """Per group and placement, the deepest origin depth at which the hand stays free: the
-    fingertips (tip) below the highest point over the finger bands' bins fb[p, 0, band] ..
-    fb[p, 1, band] of zf, the palm face (palm) below the highest over pb[p, 0] .. pb[p, 1] of zp."""
-    groups, npl = zf.shape[0], fb.shape[0]
+    fingertips (tip) below the highest point of zf over the finger windows, the palm face (palm)
+    below the highest of zp over the palm window. Windows as segments between edges (the
+    placements' windows overlap): each segment's maximum once, then a few per window."""
+    groups, npl = zf.shape[0], f_win.shape[0]
     deep = np.empty((groups, npl))
+    seg_f = np.empty(f_edges.shape[0] - 1, np.float32)
+    seg_p = np.empty(p_edges.shape[0] - 1, np.float32)
     for g in range(groups):
+        for t in range(seg_f.shape[0]):
+            m = np.float32(-np.inf)
+            for b in range(f_edges[t], f_edges[t + 1]):
+                m = max(m, zf[g, b])
+            seg_f[t] = m
+        for t in range(seg_p.shape[0]):
+            m = np.float32(-np.inf)
+            for b in range(p_edges[t], p_edges[t + 1]):
+                m = max(m, zp[g, b])
+            seg_p[t] = m
         for k in range(npl):
             top = np.float32(-np.inf)
-            for band in range(fb.shape[2]):
-                for b in range(fb[k, 0, band], fb[k, 1, band] + 1):
-                    top = max(top, zf[g, b])
+            for band in range(f_win.shape[1]):
+                for t in range(f_win[k, band, 0], f_win[k, band, 1]):
+                    top = max(top, seg_f[t])
             top_p = np.float32(-np.inf)
-            for b in range(pb[k, 0], pb[k, 1] + 1):
-                top_p = max(top_p, zp[g, b])
+            for t in range(p_win[k, 0, 0], p_win[k, 0, 1]):
+                top_p = max(top_p, seg_p[t])
             deep[g, k] = min(tip - np.float64(top), palm - np.float64(top_p))
     return deep
 
