@@ -24,6 +24,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
     os.environ[_var] = "1"  # one core: set before numpy is imported
 
 import argparse  # noqa: E402
+import importlib.util  # noqa: E402
 import json  # noqa: E402
 import logging  # noqa: E402
 import subprocess  # noqa: E402
@@ -49,15 +50,24 @@ GOAL_PER_S = 20000.0  # the issue's goal: 4x GPD
 
 
 def reference_module(rev: str) -> types.ModuleType:
-    """pbss_engine/sampling.py as it was at git revision `rev`, as a module of its own."""
+    """pbss_engine/sampling.py as it was at git revision `rev`, as a module of its own. Loaded from
+    a file (in the temp folder, named by the commit) so that numba can cache its kernels."""
+    sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", rev], check=True, capture_output=True,
+                         text=True).stdout.strip()
     src = subprocess.run(
-        ["git", "-C", str(ROOT), "show", f"{rev}:pbss_engine/sampling.py"],
+        ["git", "-C", str(ROOT), "show", f"{sha}:pbss_engine/sampling.py"],
         check=True, capture_output=True, text=True,
     ).stdout
-    mod = types.ModuleType(f"sampling_at_{rev}")
-    mod.__dict__["__name__"] = mod.__name__
-    sys.modules[mod.__name__] = mod  # dataclasses look their module up
-    exec(compile(src, f"{rev}:pbss_engine/sampling.py", "exec"), mod.__dict__)
+    path = Path(tempfile.gettempdir()) / "pbss_bench_reference" / f"sampling_at_{sha[:12]}.py"
+    if not path.is_file() or path.read_text() != src:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(src)
+    name = f"sampling_at_{rev}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
     return mod
 
 

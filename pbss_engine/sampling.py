@@ -425,12 +425,14 @@ def _k_slab_pick(loc, ryy, ryz, rzy, rzz, half_x, sel, pick, c32, d32, half, tip
     bins and between the pads: row, y relative to the row's hand centre c32, z, cloud index."""
     s, n, k = loc.shape[0], loc.shape[2], ryy.shape[0]
     top = np.float32(nb - 1)
-    slab = np.empty((s, n), np.int64)  # per sample, its finger-slab points
+    slab = np.empty((s, n), np.int64)  # per sample, its finger-slab points and their (b, e)
+    sb, se = np.empty((s, n), np.float32), np.empty((s, n), np.float32)
     cnt = np.zeros(s, np.int64)
     for si in range(s):
         for p in range(n):
             if abs(loc[si, 0, p]) <= half_x:
                 slab[si, cnt[si]] = p
+                sb[si, cnt[si]], se[si, cnt[si]] = loc[si, 1, p], loc[si, 2, p]
                 cnt[si] += 1
     cap = 0
     for g in range(k * s):
@@ -447,16 +449,16 @@ def _k_slab_pick(loc, ryy, ryz, rzy, rzz, half_x, sel, pick, c32, d32, half, tip
             if r < 0:
                 continue
             c, d = c32[r], d32[r]
+            pick_g = pick[g]
             for i in range(cnt[si]):
-                p = slab[si, i]
-                b, e = loc[si, 1, p], loc[si, 2, p]
+                b, e = sb[si, i], se[si, i]
                 y = cy * b + cz * e
-                if not pick[g, _bin_of32(y, y0, inv_bin, top)]:
+                if not pick_g[_bin_of32(y, y0, inv_bin, top)]:
                     continue
                 z = dy * b + dz * e
                 yr = y - c
                 if abs(yr) < half and z + d >= tip and z <= z_top:
-                    bj[m], by[m], bz[m], bp[m] = r, yr, z, p
+                    bj[m], by[m], bz[m], bp[m] = r, yr, z, slab[si, i]
                     m += 1
     return bj[:m], by[:m], bz[:m], bp[:m]
 
@@ -489,17 +491,19 @@ def _k_crop(c, n, g0, half_x, palm_hx, z_fin, z_palm):  # noqa: PLR0917
     f_g, f_p = np.empty(tot, np.int64), np.empty(tot, np.int64)
     q_y, q_z, q_g = np.empty(tot, np.float32), np.empty(tot, np.float32), np.empty(tot, np.int64)
     nf = nq = 0
-    for i in range(tot):
-        a = abs(c[0, i])
-        z = c[2, i]
-        if a <= half_x:
-            if z >= z_fin:
-                f_y[nf], f_z[nf], f_g[nf], f_p[nf] = c[1, i], z, i // n + g0, i % n
-                nf += 1
-        elif a <= palm_hx and z >= z_palm:
-            q_y[nq], q_z[nq], q_g[nq] = c[1, i], z, i // n + g0
-            nq += 1
-    return f_y[:nf].copy(), f_z[:nf].copy(), f_g[:nf].copy(), f_p[:nf].copy(), q_y[:nq].copy(), q_z[:nq].copy(), q_g[:nq].copy()
+    for g in range(tot // n):
+        for p in range(n):
+            i = g * n + p
+            a = abs(c[0, i])
+            z = c[2, i]
+            if a <= half_x:
+                if z >= z_fin:
+                    f_y[nf], f_z[nf], f_g[nf], f_p[nf] = c[1, i], z, g + g0, p
+                    nf += 1
+            elif a <= palm_hx and z >= z_palm:
+                q_y[nq], q_z[nq], q_g[nq] = c[1, i], z, g + g0
+                nq += 1
+    return f_y[:nf], f_z[:nf], f_g[:nf], f_p[:nf], q_y[:nq], q_z[:nq], q_g[:nq]
 
 
 def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Points:
@@ -518,7 +522,7 @@ def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Point
     if not out:
         e32, ei = np.zeros(0, np.float32), np.zeros(0, np.int64)
         return _Points(e32, e32, ei, ei, e32, e32, ei)
-    cols = [np.concatenate(col) for col in zip(*out, strict=True)]
+    cols = [np.concatenate(col) if len(col) > 1 else col[0] for col in zip(*out, strict=True)]
     return _Points(*cols)
 
 
