@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar, cast, get_args
 
 import numba
+import numba.extending
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
@@ -508,22 +509,82 @@ def _k_crop(c, n, g0, half_x, palm_hx, z_fin, z_palm):  # noqa: PLR0917
 
 def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Points:
     """Points of arbitrary groups: group g is the hand with axes[g] (rows X, Y, Z, object frame) at
-    origin[g]. p1: (4, n) the cloud in homogeneous coordinates. One matrix product per chunk, its
-    rows ordered (coordinate, group) so that each coordinate is one contiguous (groups, n) block."""
+    origin[g]. p1: (4, n) the cloud in homogeneous coordinates. Each point is transformed, cropped
+    and stored in one pass (:func:`_k_group_points`), with no (groups, n) coordinate arrays."""
     z_fin, z_palm = _z_floors(geo)
-    n = p1.shape[1]
-    step = max(1, _CHUNK_PAIRS // max(n, 1))
-    out: list[tuple[Any, ...]] = []
-    for g0 in range(0, len(axes), step):
-        a = axes[g0 : g0 + step]
-        w = np.concatenate([a, -np.einsum("gij,gj->gi", a, origin[g0 : g0 + step])[..., None]], axis=2)
-        c = (np.ascontiguousarray(w.transpose(1, 0, 2), np.float32).reshape(-1, 4) @ p1).reshape(3, -1)
-        out.append(_k_crop(c, n, g0, *_f32(geo.half_x, geo.palm_half[0], z_fin, z_palm)))
-    if not out:
-        e32, ei = np.zeros(0, np.float32), np.zeros(0, np.int64)
-        return _Points(e32, e32, ei, ei, e32, e32, ei)
-    cols = [np.concatenate(col) if len(col) > 1 else col[0] for col in zip(*out, strict=True)]
+    w = np.concatenate([axes, -np.einsum("gij,gj->gi", axes, origin)[..., None]], axis=2).astype(np.float32)
+    cols = _k_group_points(w, np.ascontiguousarray(p1), *_f32(geo.half_x, geo.palm_half[0], z_fin, z_palm))
     return _Points(*cols)
+
+
+@numba.extending.intrinsic
+def _fma32(typingctx, a, b, c):  # type: ignore[no-untyped-def]
+    """a·b + c rounded once (float32): how OpenBLAS's sgemm accumulates, so that the kernels'
+    transforms equal numpy's matrix products bit for bit."""
+    sig = numba.types.float32(numba.types.float32, numba.types.float32, numba.types.float32)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.fma(*args)
+
+    return sig, codegen
+
+
+@_kernel
+def _k_dot4(w, g, row, q, p):
+    """w[g, row] · q[:, p] (q: (4, n) homogeneous points) as sgemm computes it: fused products in order."""
+    acc = w[g, row, 0] * q[0, p]
+    acc = _fma32(w[g, row, 1], q[1, p], acc)
+    acc = _fma32(w[g, row, 2], q[2, p], acc)
+    return _fma32(w[g, row, 3], q[3, p], acc)
+
+
+@_kernel
+def _k_grow(a):
+    return np.concatenate((a, np.empty_like(a)))
+
+
+@_kernel
+def _k_group_crop(w, g, q, half_x, palm_hx, z_fin, z_palm, f_y, f_z, f_g, f_p, q_y, q_z, q_g, nf, nq):  # noqa: PLR0917
+    """One group of :func:`_k_group_points`, appended at nf, nq (room for all its points)."""
+    n = q.shape[1]
+    xs = np.empty(n, np.float32)
+    w0, w1, w2, w3 = w[g, 0, 0], w[g, 0, 1], w[g, 0, 2], w[g, 0, 3]
+    for p in range(n):  # x of every point first: a loop the compiler vectorises
+        xs[p] = _fma32(w3, q[3, p], _fma32(w2, q[2, p], _fma32(w1, q[1, p], w0 * q[0, p])))
+    for p in range(n):
+        a = abs(xs[p])
+        if a <= half_x:
+            z = _k_dot4(w, g, 2, q, p)
+            if z >= z_fin:
+                f_y[nf], f_z[nf], f_g[nf], f_p[nf] = _k_dot4(w, g, 1, q, p), z, g, p
+                nf += 1
+        elif a <= palm_hx:
+            z = _k_dot4(w, g, 2, q, p)
+            if z >= z_palm:
+                q_y[nq], q_z[nq], q_g[nq] = _k_dot4(w, g, 1, q, p), z, g
+                nq += 1
+    return nf, nq
+
+
+@_kernel
+def _k_group_points(w, q, half_x, palm_hx, z_fin, z_palm):  # noqa: PLR0917
+    """:class:`_Points` of the groups with hand transforms w (groups, 3, 4) (rows x, y, z of
+    [R | −R·origin], float32) of the cloud q (4, n) homogeneous: finger-slab points (|x| ≤ half_x,
+    z ≥ z_fin) and palm-only points (|x| ≤ palm_hx, z ≥ z_palm), in (group, point) order."""
+    groups, n = w.shape[0], q.shape[1]
+    cap = 64 * max(n, 1)
+    f_y, f_z = np.empty(cap, np.float32), np.empty(cap, np.float32)
+    f_g, f_p = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    q_y, q_z, q_g = np.empty(cap, np.float32), np.empty(cap, np.float32), np.empty(cap, np.int64)
+    nf = nq = 0
+    for g in range(groups):
+        if nf + n > f_y.shape[0]:  # room for all of this group's points
+            f_y, f_z, f_g, f_p = _k_grow(f_y), _k_grow(f_z), _k_grow(f_g), _k_grow(f_p)
+        if nq + n > q_y.shape[0]:
+            q_y, q_z, q_g = _k_grow(q_y), _k_grow(q_z), _k_grow(q_g)
+        nf, nq = _k_group_crop(w, g, q, half_x, palm_hx, z_fin, z_palm, f_y, f_z, f_g, f_p, q_y, q_z, q_g,
+                               nf, nq)
+    return f_y[:nf], f_z[:nf], f_g[:nf], f_p[:nf], q_y[:nq], q_z[:nq], q_g[:nq]
 
 
 def _f32(*v: float) -> tuple[np.float32, ...]:
