@@ -633,8 +633,7 @@ def _search(pts: _Points | _Slabs, axes: F64, nrm: F32, geo: _ModeGeometry, cfg:
     def windows(bands: Any) -> tuple[I64, I64]:
         """The bins b0..b1 of each (placement, band) window, as the segments between all the
         windows' edges (breakpoints) and per window its first and past-the-last segment."""
-        b = np.array([[[np.clip(bin_of(float(c) + v), 0, nb - 1) for v in band] for band in bands] for c in pl],
-                     np.int64)  # (p, bands, 2) first and last bin
+        b = np.clip(bin_of(pl[:, None, None] + np.asarray(bands, float)[None]), 0, nb - 1)  # (p, bands, 2)
         b[..., 1] += 1
         edges = np.unique(b)
         return edges, np.searchsorted(edges, b).astype(np.int64)
@@ -674,7 +673,7 @@ def _search(pts: _Points | _Slabs, axes: F64, nrm: F32, geo: _ModeGeometry, cfg:
     else:
         j, yr, z_n, pt = _k_points_pick(pts.y, pts.z, pts.grp, pts.pt, *tests)
     yy, z0 = yr.astype(float), z_n.astype(float)
-    ctx: dict[str, Any] = {"n": n, "ymat": axes[rows, 1], "ny_of": nrm[pt], "counted": counted, "geo": geo,
+    ctx: dict[str, Any] = {"n": n, "ymat": axes[rows, 1], "ny_of": nrm, "pt": pt, "counted": counted, "geo": geo,
                            "cfg": cfg}
     # move the pads along Z onto the first contacts, within the free range
     _, _, good, _, zc = _contacts(j, yy, z0 + d[j], **ctx)
@@ -703,24 +702,24 @@ def _search(pts: _Points | _Slabs, axes: F64, nrm: F32, geo: _ModeGeometry, cfg:
 
 
 def _contacts(
-    j: I64, yy: F64, zz: F64, *, n: int, ymat: F64, ny_of: F32, counted: NDArray[np.bool_],
+    j: I64, yy: F64, zz: F64, *, n: int, ymat: F64, ny_of: F32, pt: I64, counted: NDArray[np.bool_],
     geo: _ModeGeometry, cfg: SamplerConfig,
 ) -> tuple[F64, F64, NDArray[np.bool_], F64, F64]:
     """What the pads meet, per group: (lo, hi) extremes along Y, the antipodal test, the contacts'
     axis (object frame) and mean z. j: group row of each point (sorted); yy, zz: its g_ref y, z;
-    ny_of: its normal (object frame); counted: groups known to hold min_points between the pads
+    ny_of[pt]: its normal (object frame); counted: groups known to hold min_points between the pads
     (the others bring all their points)."""
     cos_a = float(np.cos(np.deg2rad(cfg.antipodal_deg)))
     cos_c = float(np.cos(np.deg2rad(cfg.contact_cone_deg)))
     return cast(
         tuple[F64, F64, NDArray[np.bool_], F64, F64],
-        _k_contacts(j, yy, zz, np.ascontiguousarray(ny_of), np.ascontiguousarray(ymat), counted, n,
+        _k_contacts(j, yy, zz, ny_of, pt, np.ascontiguousarray(ymat), counted, n,
                     geo.tip_z, geo.palm_z, cfg.min_points, cfg.contact_tol, cos_a, cos_c),
     )
 
 
 @_kernel
-def _k_contacts(j, yy, zz, nrm, ymat, counted, n, tip, palm, min_points, tol, cos_a, cos_c):  # noqa: PLR0917
+def _k_contacts(j, yy, zz, nrm, pt, ymat, counted, n, tip, palm, min_points, tol, cos_a, cos_c):  # noqa: PLR0917
     """:func:`_contacts`: the points between the palm and the fingertips (tip ≤ z ≤ palm); on each
     side the points within tol of the extreme (the first contacts) mostly lie within the cone
     (cos_c) of ±Y, and the mean normal of those within cos_a. Sums run in the points' order."""
@@ -747,7 +746,8 @@ def _k_contacts(j, yy, zz, nrm, ymat, counted, n, tip, palm, min_points, tol, co
                 continue
             cnt[r] += 1
             zs[r] += zz[i]
-            n0, n1, n2 = np.float64(nrm[i, 0]), np.float64(nrm[i, 1]), np.float64(nrm[i, 2])
+            k = pt[i]
+            n0, n1, n2 = np.float64(nrm[k, 0]), np.float64(nrm[k, 1]), np.float64(nrm[k, 2])
             if side * (n0 * ymat[r, 0] + n1 * ymat[r, 1] + n2 * ymat[r, 2]) >= cos_c:
                 nfac[r] += 1
                 mean[r, 0] += n0
