@@ -905,24 +905,36 @@ def _inner_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry, cfg: Samp
     hx_f, hx_p = geo.half_x + _X_SEARCH, geo.palm_half[0] + _X_SEARCH
     z_f, z_p = geo.tip_z - clr, geo.palm_z - clr
     py_lo, py_hi = -geo.palm_half[1], float(geo.placements.max()) + geo.palm_half[1]
-    n = p1.shape[1]
-    step = max(1, _CHUNK_PAIRS // max(n, 1))
-    out: list[tuple[Any, ...]] = []
-    for g0 in range(0, len(axes), step):
-        a = axes[g0 : g0 + step]
-        w = np.concatenate([a, -np.einsum("gij,gj->gi", a, origin[g0 : g0 + step])[..., None]], axis=2)
-        c = (w.astype(np.float32).reshape(-1, 4) @ p1).reshape(len(a), 3, n)
-        x, y, z = c[:, 0], c[:, 1], c[:, 2]
-        ax = np.abs(x)
-        fm = (ax <= hx_f) & (z >= z_f) & (y >= y_lo) & (y <= y_max)
-        pm = (ax <= hx_p) & (z >= z_p) & (y >= py_lo) & (y <= py_hi)
-        g, q = np.nonzero(fm | pm)
-        out.append((x[g, q], y[g, q], z[g, q], g + g0, q))
-    if not out:
-        e32, ei = np.zeros(0, np.float32), np.zeros(0, np.int64)
-        return _InnerPoints(e32, e32, e32, ei, ei)
-    cols = [np.concatenate(col) for col in zip(*out, strict=True)]
+    w = np.concatenate([axes, -np.einsum("gij,gj->gi", axes, origin)[..., None]], axis=2).astype(np.float32)
+    lims = _f32(hx_f, z_f, y_lo, y_max, hx_p, z_p, py_lo, py_hi)
+    cols = _k_inner_points(w, np.ascontiguousarray(p1), *lims)
     return _InnerPoints(*cols)
+
+
+@_kernel
+def _k_inner_points(w, q, hx_f, z_f, y_lo, y_max, hx_p, z_p, py_lo, py_hi):  # noqa: PLR0917
+    """:class:`_InnerPoints` of the groups with hand transforms w (groups, 3, 4) of the cloud q
+    (4, n) (as :func:`_k_group_points`): the points in the finger column (|x| ≤ hx_f, z ≥ z_f,
+    y_lo ≤ y ≤ y_max) or the palm's slab (|x| ≤ hx_p, z ≥ z_p, py_lo ≤ y ≤ py_hi)."""
+    groups, n = w.shape[0], q.shape[1]
+    cap = 16 * max(n, 1)
+    o_x, o_y, o_z = np.empty(cap, np.float32), np.empty(cap, np.float32), np.empty(cap, np.float32)
+    o_g, o_p = np.empty(cap, np.int64), np.empty(cap, np.int64)
+    m = 0
+    for g in range(groups):
+        if m + n > o_x.shape[0]:
+            o_x, o_y, o_z, o_g, o_p = _k_grow(o_x), _k_grow(o_y), _k_grow(o_z), _k_grow(o_g), _k_grow(o_p)
+        for p in range(n):
+            x = _k_dot4(w, g, 0, q, p)
+            a = abs(x)
+            if not (a <= hx_f or a <= hx_p):
+                continue
+            y, z = _k_dot4(w, g, 1, q, p), _k_dot4(w, g, 2, q, p)
+            if ((a <= hx_f and z >= z_f and y >= y_lo and y <= y_max)
+                    or (a <= hx_p and z >= z_p and y >= py_lo and y <= py_hi)):
+                o_x[m], o_y[m], o_z[m], o_g[m], o_p[m] = x, y, z, g, p
+                m += 1
+    return o_x[:m], o_y[:m], o_z[:m], o_g[:m], o_p[:m]
 
 
 def _reduce_groups(op: np.ufunc, vals: NDArray[Any], grp: I64, n: int, fill: float) -> NDArray[Any]:
