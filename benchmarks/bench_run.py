@@ -2,7 +2,8 @@
 
 Prints: time per valid grasp from sampling to export, trials/s and physics steps/s of PBSS's
 runner (threads and processes backends), and the same scene's trials rolled out by bare
-``mujoco.rollout`` (one call, every trial's full control sequence, no chunking, no early stop).
+``mujoco.rollout`` (one call, every trial's full control sequence, no chunking, no early stop)
+and stepped by ``mujoco.batch.Batch`` (one call per step for all trials).
 
     python benchmarks/bench_run.py [--object A0] [--trials 400] [--workers 2]
 """
@@ -44,6 +45,35 @@ def bare_rollout(runner: TrialRunner, cands: list, nthread: int) -> tuple[float,
     return time.perf_counter() - t0, len(cands) * runner.cfg.nstep
 
 
+def batch_stepping(runner: TrialRunner, cands: list, nthread: int) -> tuple[float, int]:
+    """The same trials on ``mujoco.batch.Batch``: one ``step()`` call per physics step for all
+    simulations at once (the controls change every step), full length, no early stop."""
+    from mujoco import batch as mjbatch
+
+    m = runner.model
+    n = len(cands)
+    b = mjbatch.Batch(m, nsim=n, nthread=nthread)
+    qpos, qvel = b.bind("qpos"), b.bind("qvel")
+    ctrl, eq = b.bind("ctrl"), b.bind("eq_active")
+    mpos, mquat = b.bind("mocap_pos"), b.bind("mocap_quat")
+    controls = []
+    for i, c in enumerate(cands):
+        s, anchor = runner.initial_state(c)
+        qpos[i] = s[1 : 1 + m.nq]
+        qvel[i] = 0.0
+        controls.append(runner.control_sequence(c, anchor))
+    ctl = np.array(controls)
+    nu, neq = m.nu, m.neq
+    t0 = time.perf_counter()
+    for k in range(runner.cfg.nstep):
+        ctrl[:] = ctl[:, k, :nu]
+        eq[:] = ctl[:, k, nu : nu + neq] > 0.5
+        mpos[:] = ctl[:, k, nu + neq : nu + neq + 3 * m.nmocap].reshape(n, m.nmocap, 3)
+        mquat[:] = ctl[:, k, nu + neq + 3 * m.nmocap :].reshape(n, m.nmocap, 4)
+        b.step()
+    return time.perf_counter() - t0, n * runner.cfg.nstep
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--object", default="A0")
@@ -72,6 +102,8 @@ def main() -> int:
     rows = []
     t_bare, steps_bare = bare_rollout(runner, cands, args.workers)
     rows.append(("bare mujoco.rollout (full 500 steps, no early stop)", t_bare, len(cands), steps_bare))
+    t_batch, steps_batch = batch_stepping(runner, cands, args.workers)
+    rows.append(("mujoco.batch.Batch, a step() call per step (full length)", t_batch, len(cands), steps_batch))
     for backend in ("threads", "processes"):
         t0 = time.perf_counter()
         trajs = simulate(scene, cands, cfg.trial, workers=args.workers, backend=backend)
