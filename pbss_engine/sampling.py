@@ -301,17 +301,16 @@ def _rotations(mode: GraspMode, k: int) -> F64:
 
 
 @dataclass(frozen=True)
-class _Points:
-    """What the hands of a set of groups can touch, each point in its group's hand frame (origin at
-    the sample point): finger-slab points (|x| within the fingers) and palm-only points."""
+class _Hands:
+    """The groups of pass 2, unexpanded: hand transforms w (groups, 3, 4) float32, rows x, y, z of
+    [R | −R·origin] (origin at the group's sample point), and the cloud q (4, n) homogeneous; the
+    kernels transform each point on the fly (:func:`_k_dot4`). What a hand can touch: its
+    finger-slab points (|x| within the fingers, z ≥ z_fin) and palm-only points (z ≥ z_palm)."""
 
-    y: F32
-    z: F32
-    grp: I64
-    pt: I64  # index into the cloud
-    palm_y: F32  # points outside the finger slab that can only touch the palm
-    palm_z: F32
-    palm_grp: I64
+    w: F32
+    q: F32
+    z_fin: float
+    z_palm: float
 
 
 def _z_floors(geo: _ModeGeometry) -> tuple[float, float]:
@@ -406,21 +405,6 @@ def _k_slab_maxima(loc, ryy, ryz, rzy, rzz, half_x, palm_hx, z_palm, y0, inv_bin
 
 
 @_kernel
-def _k_points_maxima(y, z, grp, palm_y, palm_z, palm_grp, groups, y0, inv_bin, nb):  # noqa: PLR0917
-    """:func:`_k_slab_maxima` of cropped points (:class:`_Points`)."""
-    top = np.float32(nb - 1)
-    zf = np.full((groups, nb), -np.inf, np.float32)
-    for i in range(y.shape[0]):
-        bi = _bin_of32(y[i], y0, inv_bin, top)
-        zf[grp[i], bi] = max(zf[grp[i], bi], z[i])
-    zp = zf.copy()
-    for i in range(palm_y.shape[0]):
-        bi = _bin_of32(palm_y[i], y0, inv_bin, top)
-        zp[palm_grp[i], bi] = max(zp[palm_grp[i], bi], palm_z[i])
-    return zf, zp
-
-
-@_kernel
 def _k_slab_pick(loc, ryy, ryz, rzy, rzz, half_x, sel, pick, c32, d32, half, tip, z_top, y0, inv_bin, nb):  # noqa: PLR0917
     """The finger-slab points of the viable pass-1 groups (sel: group → row, −1 if none) in picked
     bins and between the pads: row, y relative to the row's hand centre c32, z, cloud index."""
@@ -453,68 +437,23 @@ def _k_slab_pick(loc, ryy, ryz, rzy, rzz, half_x, sel, pick, c32, d32, half, tip
             pick_g = pick[g]
             for i in range(cnt[si]):
                 b, e = sb[si, i], se[si, i]
-                y = cy * b + cz * e
-                if not pick_g[_bin_of32(y, y0, inv_bin, top)]:
-                    continue
                 z = dy * b + dz * e
+                if not (z + d >= tip and z <= z_top):  # the cheap tests first
+                    continue
+                y = cy * b + cz * e
                 yr = y - c
-                if abs(yr) < half and z + d >= tip and z <= z_top:
+                if pick_g[_bin_of32(y, y0, inv_bin, top)] and abs(yr) < half:
                     bj[m], by[m], bz[m], bp[m] = r, yr, z, slab[si, i]
                     m += 1
     return bj[:m], by[:m], bz[:m], bp[:m]
 
 
-@_kernel
-def _k_points_pick(y, z, grp, pt, sel, pick, c32, d32, half, tip, z_top, y0, inv_bin, nb):  # noqa: PLR0917
-    """:func:`_k_slab_pick` of cropped points (:class:`_Points`)."""
-    top = np.float32(nb - 1)
-    cap = y.shape[0]
-    bj, by = np.empty(cap, np.int64), np.empty(cap, np.float32)
-    bz, bp = np.empty(cap, np.float32), np.empty(cap, np.int64)
-    m = 0
-    for i in range(cap):
-        g = grp[i]
-        r = sel[g]
-        if r < 0 or not pick[g, _bin_of32(y[i], y0, inv_bin, top)]:
-            continue
-        yr = y[i] - c32[r]
-        if abs(yr) < half and z[i] + d32[r] >= tip and z[i] <= z_top:
-            bj[m], by[m], bz[m], bp[m] = r, yr, z[i], pt[i]
-            m += 1
-    return bj[:m], by[:m], bz[:m], bp[:m]
-
-
-@_kernel
-def _k_crop(c, n, g0, half_x, palm_hx, z_fin, z_palm):  # noqa: PLR0917
-    """The finger-slab and palm points of a chunk of groups; c: (3, groups · n) hand-frame x, y, z."""
-    tot = c.shape[1]
-    f_y, f_z = np.empty(tot, np.float32), np.empty(tot, np.float32)
-    f_g, f_p = np.empty(tot, np.int64), np.empty(tot, np.int64)
-    q_y, q_z, q_g = np.empty(tot, np.float32), np.empty(tot, np.float32), np.empty(tot, np.int64)
-    nf = nq = 0
-    for g in range(tot // n):
-        for p in range(n):
-            i = g * n + p
-            a = abs(c[0, i])
-            z = c[2, i]
-            if a <= half_x:
-                if z >= z_fin:
-                    f_y[nf], f_z[nf], f_g[nf], f_p[nf] = c[1, i], z, g + g0, p
-                    nf += 1
-            elif a <= palm_hx and z >= z_palm:
-                q_y[nq], q_z[nq], q_g[nq] = c[1, i], z, g + g0
-                nq += 1
-    return f_y[:nf], f_z[:nf], f_g[:nf], f_p[:nf], q_y[:nq], q_z[:nq], q_g[:nq]
-
-
-def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Points:
+def _group_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry) -> _Hands:
     """Points of arbitrary groups: group g is the hand with axes[g] (rows X, Y, Z, object frame) at
-    origin[g]. p1: (4, n) the cloud in homogeneous coordinates. Each point is transformed, cropped
-    and stored in one pass (:func:`_k_group_points`), with no (groups, n) coordinate arrays."""
+    origin[g]. p1: (4, n) the cloud in homogeneous coordinates."""
     z_fin, z_palm = _z_floors(geo)
     w = np.concatenate([axes, -np.einsum("gij,gj->gi", axes, origin)[..., None]], axis=2).astype(np.float32)
-    cols = _k_group_points(w, np.ascontiguousarray(p1), *_f32(geo.half_x, geo.palm_half[0], z_fin, z_palm))
-    return _Points(*cols)
+    return _Hands(w, np.ascontiguousarray(p1), z_fin, z_palm)
 
 
 @numba.extending.intrinsic
@@ -544,47 +483,69 @@ def _k_grow(a):
 
 
 @_kernel
-def _k_group_crop(w, g, q, half_x, palm_hx, z_fin, z_palm, f_y, f_z, f_g, f_p, q_y, q_z, q_g, nf, nq):  # noqa: PLR0917
-    """One group of :func:`_k_group_points`, appended at nf, nq (room for all its points)."""
-    n = q.shape[1]
-    xs = np.empty(n, np.float32)
+def _k_hand_x(w, g, q, xs):
+    """xs[p] = hand x of point p in group g: a loop the compiler vectorises."""
     w0, w1, w2, w3 = w[g, 0, 0], w[g, 0, 1], w[g, 0, 2], w[g, 0, 3]
-    for p in range(n):  # x of every point first: a loop the compiler vectorises
+    for p in range(q.shape[1]):
         xs[p] = _fma32(w3, q[3, p], _fma32(w2, q[2, p], _fma32(w1, q[1, p], w0 * q[0, p])))
-    for p in range(n):
-        a = abs(xs[p])
-        if a <= half_x:
-            z = _k_dot4(w, g, 2, q, p)
-            if z >= z_fin:
-                f_y[nf], f_z[nf], f_g[nf], f_p[nf] = _k_dot4(w, g, 1, q, p), z, g, p
-                nf += 1
-        elif a <= palm_hx:
-            z = _k_dot4(w, g, 2, q, p)
-            if z >= z_palm:
-                q_y[nq], q_z[nq], q_g[nq] = _k_dot4(w, g, 1, q, p), z, g
-                nq += 1
-    return nf, nq
 
 
 @_kernel
-def _k_group_points(w, q, half_x, palm_hx, z_fin, z_palm):  # noqa: PLR0917
-    """:class:`_Points` of the groups with hand transforms w (groups, 3, 4) (rows x, y, z of
-    [R | −R·origin], float32) of the cloud q (4, n) homogeneous: finger-slab points (|x| ≤ half_x,
-    z ≥ z_fin) and palm-only points (|x| ≤ palm_hx, z ≥ z_palm), in (group, point) order."""
+def _k_hand_maxima(w, q, half_x, palm_hx, z_fin, z_palm, y0, inv_bin, nb):  # noqa: PLR0917
+    """:func:`_k_slab_maxima` of the pass-2 groups (:class:`_Hands`)."""
     groups, n = w.shape[0], q.shape[1]
-    cap = 64 * max(n, 1)
-    f_y, f_z = np.empty(cap, np.float32), np.empty(cap, np.float32)
-    f_g, f_p = np.empty(cap, np.int64), np.empty(cap, np.int64)
-    q_y, q_z, q_g = np.empty(cap, np.float32), np.empty(cap, np.float32), np.empty(cap, np.int64)
-    nf = nq = 0
+    top = np.float32(nb - 1)
+    zf = np.full((groups, nb), -np.inf, np.float32)
+    zq = np.full((groups, nb), -np.inf, np.float32)
+    xs = np.empty(n, np.float32)
     for g in range(groups):
-        if nf + n > f_y.shape[0]:  # room for all of this group's points
-            f_y, f_z, f_g, f_p = _k_grow(f_y), _k_grow(f_z), _k_grow(f_g), _k_grow(f_p)
-        if nq + n > q_y.shape[0]:
-            q_y, q_z, q_g = _k_grow(q_y), _k_grow(q_z), _k_grow(q_g)
-        nf, nq = _k_group_crop(w, g, q, half_x, palm_hx, z_fin, z_palm, f_y, f_z, f_g, f_p, q_y, q_z, q_g,
-                               nf, nq)
-    return f_y[:nf], f_z[:nf], f_g[:nf], f_p[:nf], q_y[:nq], q_z[:nq], q_g[:nq]
+        _k_hand_x(w, g, q, xs)
+        row_f, row_q = zf[g], zq[g]
+        for p in range(n):
+            a = abs(xs[p])
+            if a <= half_x:
+                z = _k_dot4(w, g, 2, q, p)
+                if z >= z_fin:
+                    bi = _bin_of32(_k_dot4(w, g, 1, q, p), y0, inv_bin, top)
+                    row_f[bi] = max(row_f[bi], z)
+            elif a <= palm_hx:
+                z = _k_dot4(w, g, 2, q, p)
+                if z >= z_palm:
+                    bi = _bin_of32(_k_dot4(w, g, 1, q, p), y0, inv_bin, top)
+                    row_q[bi] = max(row_q[bi], z)
+    return zf, np.maximum(zf, zq)
+
+
+@_kernel
+def _k_hand_pick(w, q, half_x, z_fin, sel, pick, c32, d32, half, tip, z_top, y0, inv_bin, nb):  # noqa: PLR0917
+    """:func:`_k_slab_pick` of the pass-2 groups (:class:`_Hands`)."""
+    groups, n = w.shape[0], q.shape[1]
+    top = np.float32(nb - 1)
+    cap = 16 * max(n, 1)
+    bj, by = np.empty(cap, np.int64), np.empty(cap, np.float32)
+    bz, bp = np.empty(cap, np.float32), np.empty(cap, np.int64)
+    xs = np.empty(n, np.float32)
+    m = 0
+    for g in range(groups):
+        r = sel[g]
+        if r < 0:
+            continue
+        if m + n > bj.shape[0]:
+            bj, by, bz, bp = _k_grow(bj), _k_grow(by), _k_grow(bz), _k_grow(bp)
+        _k_hand_x(w, g, q, xs)
+        c, d, pick_g = c32[r], d32[r], pick[g]
+        for p in range(n):
+            if not abs(xs[p]) <= half_x:
+                continue
+            z = _k_dot4(w, g, 2, q, p)
+            if not (z >= z_fin and z + d >= tip and z <= z_top):  # the cheap tests first
+                continue
+            y = _k_dot4(w, g, 1, q, p)
+            yr = y - c
+            if pick_g[_bin_of32(y, y0, inv_bin, top)] and abs(yr) < half:
+                bj[m], by[m], bz[m], bp[m] = r, yr, z, p
+                m += 1
+    return bj[:m], by[:m], bz[:m], bp[:m]
 
 
 def _f32(*v: float) -> tuple[np.float32, ...]:
@@ -592,7 +553,7 @@ def _f32(*v: float) -> tuple[np.float32, ...]:
     return tuple(np.float32(x) for x in v)
 
 
-def _search(pts: _Points | _Slabs, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerConfig) -> _Found:
+def _search(pts: _Hands | _Slabs, axes: F64, nrm: F32, geo: _ModeGeometry, cfg: SamplerConfig) -> _Found:
     """Outer grasps of groups (inner ones: :func:`_search_inner`): axes (groups, 3, 3) each hand's
     rows X, Y, Z in the object frame; pts their points in the hand frames, origin at the group's
     sample point, sorted by group (or pass 1's slabs, rotated on the fly)."""
@@ -612,8 +573,8 @@ def _search(pts: _Points | _Slabs, axes: F64, nrm: F32, geo: _ModeGeometry, cfg:
         hx, phx, zpf = _f32(geo.half_x, geo.palm_half[0], _z_floors(geo)[1])
         zf2, zp2 = _k_slab_maxima(*slab, hx, phx, zpf, y0_32, inv_bin, nb)
     else:
-        zf2, zp2 = _k_points_maxima(pts.y, pts.z, pts.grp, pts.palm_y, pts.palm_z, pts.palm_grp, groups,
-                                    y0_32, inv_bin, nb)
+        hx, phx, zfin, zpalm = _f32(geo.half_x, geo.palm_half[0], pts.z_fin, pts.z_palm)
+        zf2, zp2 = _k_hand_maxima(pts.w, pts.q, hx, phx, zfin, zpalm, y0_32, inv_bin, nb)
     ph = geo.palm_half[1]
 
     def bin_of(v: F64 | float) -> Any:
@@ -671,7 +632,7 @@ def _search(pts: _Points | _Slabs, axes: F64, nrm: F32, geo: _ModeGeometry, cfg:
     if isinstance(pts, _Slabs):
         j, yr, z_n, pt = _k_slab_pick(*slab, np.float32(geo.half_x), *tests)
     else:
-        j, yr, z_n, pt = _k_points_pick(pts.y, pts.z, pts.grp, pts.pt, *tests)
+        j, yr, z_n, pt = _k_hand_pick(pts.w, pts.q, hx, zfin, *tests)
     yy, z0 = yr.astype(float), z_n.astype(float)
     ctx: dict[str, Any] = {"n": n, "ymat": axes[rows, 1], "ny_of": nrm, "pt": pt, "counted": counted, "geo": geo,
                            "cfg": cfg}
@@ -914,7 +875,7 @@ def _inner_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry, cfg: Samp
 @_kernel
 def _k_inner_points(w, q, hx_f, z_f, y_lo, y_max, hx_p, z_p, py_lo, py_hi):  # noqa: PLR0917
     """:class:`_InnerPoints` of the groups with hand transforms w (groups, 3, 4) of the cloud q
-    (4, n) (as :func:`_k_group_points`): the points in the finger column (|x| ≤ hx_f, z ≥ z_f,
+    (4, n) (as :class:`_Hands`): the points in the finger column (|x| ≤ hx_f, z ≥ z_f,
     y_lo ≤ y ≤ y_max) or the palm's slab (|x| ≤ hx_p, z ≥ z_p, py_lo ≤ y ≤ py_hi)."""
     groups, n = w.shape[0], q.shape[1]
     cap = 16 * max(n, 1)

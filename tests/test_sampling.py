@@ -345,39 +345,30 @@ def _sgemm_reference(w: np.ndarray, q: np.ndarray) -> np.ndarray:
     return acc
 
 
-def test_group_points_kernel_equals_numpy() -> None:
-    from pbss_engine.sampling import _f32, _k_group_points
+def test_hand_maxima_kernel_equals_numpy() -> None:
+    """Pass 2's kernel transforms the points itself: the same bin maxima as numpy's crop of the
+    transformed cloud and np.maximum.at."""
+    from pbss_engine.sampling import _f32, _k_hand_maxima
 
     rng = np.random.default_rng(7)
-    n, g = 500, 40
+    n, g, nb = 500, 40, 64
     q = np.vstack([rng.normal(size=(3, n)) * 0.04, np.ones((1, n))]).astype(np.float32)
     w = np.concatenate([rng.normal(size=(g, 3, 3)), rng.normal(size=(g, 3, 1)) * 0.01], axis=2).astype(np.float32)
     half_x, palm_hx, z_fin, z_palm = 0.01, 0.03, -0.05, 0.02
+    y0, inv = _f32(-0.032, 1000.0)
     x, y, z = (_sgemm_reference(w, q)[:, i] for i in range(3))
     fm = np.abs(x) <= np.float32(half_x)
     gf, pf = np.nonzero(fm & (z >= np.float32(z_fin)))
     gq, pq = np.nonzero(~fm & (np.abs(x) <= np.float32(palm_hx)) & (z >= np.float32(z_palm)))
-    got = _k_group_points(w, q, *_f32(half_x, palm_hx, z_fin, z_palm))
-    want = (y[gf, pf], z[gf, pf], gf, pf, y[gq, pq], z[gq, pq], gq)
     assert len(gf) > 100 and len(gq) > 100
-    for a, b in zip(got, want, strict=True):
-        np.testing.assert_array_equal(a, b)
 
+    def cells(gi: np.ndarray, pi: np.ndarray) -> np.ndarray:
+        return gi * nb + np.clip((y[gi, pi] - y0) * inv, 0, nb - 1).astype(np.int32)
 
-def test_maxima_kernel_equals_numpy() -> None:
-    from pbss_engine.sampling import _f32, _k_points_maxima
-
-    rng = np.random.default_rng(8)
-    m, groups, nb = 5000, 30, 64
-    y = (rng.normal(size=m) * 0.02).astype(np.float32)
-    z = rng.normal(size=m).astype(np.float32)
-    grp = np.sort(rng.integers(0, groups, m))
-    y0, inv = _f32(-0.032, 1000.0)
-    cells = grp * nb + np.clip((y - y0) * inv, 0, nb - 1).astype(np.int32)
-    zf = np.full(groups * nb, -np.inf, np.float32)
-    np.maximum.at(zf, cells, z)
+    zf = np.full(g * nb, -np.inf, np.float32)
+    np.maximum.at(zf, cells(gf, pf), z[gf, pf])
     zp = zf.copy()
-    np.maximum.at(zp, cells[::3], z[::3] + 1.0)
-    got_f, got_p = _k_points_maxima(y, z, grp, y[::3], z[::3] + 1.0, grp[::3], groups, y0, inv, nb)
-    np.testing.assert_array_equal(got_f, zf.reshape(groups, nb))
-    np.testing.assert_array_equal(got_p, zp.reshape(groups, nb))
+    np.maximum.at(zp, cells(gq, pq), z[gq, pq])
+    got_f, got_p = _k_hand_maxima(w, q, *_f32(half_x, palm_hx, z_fin, z_palm), y0, inv, nb)
+    np.testing.assert_array_equal(got_f, zf.reshape(g, nb))
+    np.testing.assert_array_equal(got_p, zp.reshape(g, nb))
