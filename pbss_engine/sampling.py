@@ -1074,8 +1074,23 @@ def _inner_gate(loc: F32, geo: _ModeGeometry) -> NDArray[np.bool_]:
     r2 = (geo.half_x + _X_SEARCH) ** 2 + zmax**2
     e_lo = 2.0 * geo.finger_bands[0][1] - 1e-4
     e_hi = float(geo.placements.max()) + geo.max_width + 1e-4
-    a, b, e = loc[:, 0], loc[:, 1], loc[:, 2]
-    return np.asarray(np.any((e > e_lo) & (e <= e_hi) & (a * a + b * b <= r2), axis=1))
+    return cast(NDArray[np.bool_], _k_inner_gate(loc, *_f32(r2, e_lo, e_hi)))
+
+
+@_kernel
+def _k_inner_gate(loc, r2, e_lo, e_hi):
+    """:func:`_inner_gate`: per sample, is any point at e_lo < e ≤ e_hi within a² + b² ≤ r2."""
+    s, n = loc.shape[0], loc.shape[2]
+    out = np.zeros(s, np.bool_)
+    for si in range(s):
+        for p in range(n):
+            e = loc[si, 2, p]
+            if e > e_lo and e <= e_hi:
+                a, b = loc[si, 0, p], loc[si, 1, p]
+                if a * a + b * b <= r2:
+                    out[si] = True
+                    break
+    return out
 
 
 @dataclass(frozen=True)
