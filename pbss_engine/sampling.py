@@ -21,9 +21,13 @@ centring and de-duplication:
    lie within the opening stroke, and the walls' contact regions over the pad footprint face the
    pads (:func:`_search_inner`).
 
-The per-point loops of the outer search (bin maxima, crops, the points near the extremes) are
-single-threaded numba kernels (``_k_*``), cached in __pycache__ on first use; they keep numpy's
-float32 arithmetic and point order, so the candidates are the same as the numpy code's.
+The per-point loops are single-threaded numba kernels (``_k_*``, compiled on first use and cached
+in __pycache__): the groups' points are transformed on the fly and reduced into per-(group, bin)
+maxima, the points near the extremes picked in a second pass, the contact tests run over those.
+No (groups, points) arrays are built. The kernels keep numpy's float32 arithmetic (thresholds
+rounded to float32, as numpy compares a float32 array with a Python float), its point order in
+every sum, and the fused multiply-adds of OpenBLAS's sgemm for the hand transforms, so the
+candidates are the numpy implementation's bit for bit (checked on EGAD and the test shapes).
 
 Frames: the hand pose in the object is ``gripper_in_object`` (g_ref → object); the physics stage
 uses its inverse, ``object_in_gripper``. Quaternions are wxyz.
@@ -60,7 +64,7 @@ F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
 _BIN = 0.001  # lateral bin width [m] of the collision maxima (adds ≤ 1 mm of clearance)
-_CHUNK_PAIRS = 1_500_000  # (sample, point) pairs per chunk: bounds memory, not speed
+_CHUNK_PAIRS = 1_500_000  # (sample, point) pairs per chunk of pass 1: bounds memory, not speed
 
 
 @dataclass(frozen=True)
