@@ -25,6 +25,7 @@ import numpy as np
 from pbss_engine.config import load_config
 from pbss_engine.eval_robustness import (
     DEFAULT_PERTURBATIONS,
+    in_hand,
     noisy_candidate,
     perturbed_physics,
     perturbed_trial,
@@ -34,19 +35,9 @@ from pbss_engine.metric import MetricConfig, Outcome, score_poses
 from pbss_engine.pipeline import prepare_object
 from pbss_engine.sampling import sample_candidates
 from pbss_engine.scene import prepare_scene
-from pbss_engine.transforms import quat_conj, quat_mul
 from pbss_engine.trial import Trajectory, TrialRunner
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "egad_eval"
-
-
-def held(t: Trajectory, hold_m: float, hold_rad: float) -> bool:
-    if t.fell:
-        return False
-    dp = float(np.linalg.norm(t.poses[-1, :3] - t.poses[0, :3]))
-    dq = quat_mul(t.poses[-1, 3:], quat_conj(t.poses[0, 3:]))
-    angle = 2.0 * float(np.arccos(min(1.0, abs(dq[0]))))
-    return dp <= hold_m and angle <= hold_rad
 
 
 def main() -> int:
@@ -80,7 +71,7 @@ def main() -> int:
             rng = np.random.default_rng([0, k])
             pc = [noisy_candidate(c, p, rng) for c in cands]
             pt = TrialRunner(pscene, perturbed_trial(cfg.trial, p), nthread=args.workers).run(pc)
-            ok &= np.array([held(t, args.hold_mm / 1000, np.deg2rad(args.hold_deg)) for t in pt])
+            ok &= np.array([in_hand(t, hold_m=args.hold_mm / 1000, hold_rad=np.deg2rad(args.hold_deg)) for t in pt])
         nominal.extend(trajs)
         survive.extend(ok.tolist())
         print(f"{name}: {len(cands)} candidates, {ok.sum()} survive every perturbation ({ok.mean():.0%})")

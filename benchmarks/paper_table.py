@@ -182,6 +182,8 @@ def main() -> int:
     frac = rb["overall"]["fraction"]
     print(f"{'good grasps surviving perturbations':34s} {fmt(None if frac is None else 100 * frac, '9.1f')}% {'':>10s} {'-':>9s} "
           f"{'':>10s} {'-':>9s}  {'':18s} {GOALS['robustness']}")
+    frac_hand = rb["overall"].get("fraction_in_hand")
+    print(f"{'  ... still in the hand (<5 mm/5 deg)':34s} {fmt(None if frac_hand is None else 100 * frac_hand, '9.1f')}%")
     print(f"{'CPU time per valid grasp [core-s]':34s} {fmt(egad_cpu, '10.4f')} {'':>10s} {'':>9s} {pt * pthr:10.4f}")
     print("paper: PBSS-GPD on 16 threads (per thread = x16); other: the method the paper compares against")
     print()
@@ -192,11 +194,12 @@ def main() -> int:
               f"{fmt(o['p90'], '7.3f')} {fmt(o['max'], '7.3f')}")
     print()
     names = rb["perturbations"]
-    print(f"Robustness: fraction of good grasps (<= {args.robust_max} per object) still held")
+    print(f"Robustness: fraction of good grasps (<= {args.robust_max} per object) still good or discovered; "
+          "in hand: not fallen and within 5 mm / 5 deg of the release pose")
     print(f"{'object':10s} {'grasps':>7s} " + " ".join(f"{n:>17s}" for n in names) + f" {'all':>7s}")
     for name, r in list(rb["objects"].items()) + [("overall", rb["overall"])]:
         print(f"{name:10s} {r['grasps']:7d} " + " ".join(fmt(r["per_perturbation"].get(n), "17.3f") for n in names)
-              + f" {fmt(r['fraction'], '7.3f')}")
+              + f" {fmt(r['fraction'], '7.3f')}   in hand {fmt(r.get('fraction_in_hand'), '5.3f')}")
     print()
     print("Similarity to analytic references (Eq. 6, per reference the best grasp of the run)")
     print(f"{'shape':28s} {'refs':>5s} {'grasps':>7s} {'mean':>7s} {'min':>7s}")

@@ -23,8 +23,8 @@ from pbss_engine.metric import MetricConfig
 from pbss_engine.pipeline import score_candidates
 from pbss_engine.sampling import Candidate
 from pbss_engine.scene import PhysicsConfig, prepare_scene
-from pbss_engine.transforms import Pose, axis_angle_quat
-from pbss_engine.trial import TrialConfig, TrialRunner
+from pbss_engine.transforms import Pose, axis_angle_quat, quat_conj, quat_mul
+from pbss_engine.trial import Trajectory, TrialConfig, TrialRunner
 
 
 @dataclass(frozen=True)
@@ -93,15 +93,39 @@ def noisy_candidate(c: Candidate, p: Perturbation, rng: np.random.Generator) -> 
     return replace(c, object_in_gripper=oig, gripper_in_object=oig.inverse())
 
 
+HOLD_M = 0.005  # "still in hand": the object ends within this distance ...
+HOLD_RAD = float(np.deg2rad(5.0))  # ... and this rotation of where it was released
+
+
+def in_hand(t: Trajectory, *, hold_m: float = HOLD_M, hold_rad: float = HOLD_RAD) -> bool:
+    """A physical criterion, independent of the metric's thresholds: the object did not fall and
+    ended within ``hold_m`` and ``hold_rad`` of its pose in g_ref at the release."""
+    if t.fell:
+        return False
+    dp = float(np.linalg.norm(t.poses[-1, :3] - t.poses[0, :3]))
+    dq = quat_mul(t.poses[-1, 3:], quat_conj(t.poses[0, 3:]))
+    return dp <= hold_m and 2.0 * float(np.arccos(min(1.0, abs(float(dq[0]))))) <= hold_rad
+
+
 @dataclass(frozen=True)
 class RobustnessResult:
-    """held: (n_perturbations, n_grasps) bool; scores the same shape (worst gravity direction)."""
+    """held: (n_perturbations, n_grasps) bool, still labelled good or discovered (worst gravity
+    direction); in_hand: the same shape, still physically in the hand (:func:`in_hand`, every
+    gravity direction); scores the same shape."""
 
     grasp_ids: tuple[str, ...]
     perturbations: tuple[str, ...]
     held: np.ndarray
     scores: np.ndarray
     seconds: float
+    in_hand: np.ndarray | None = None
+
+    @property
+    def in_hand_fraction(self) -> float:
+        """Fraction of grasps still in the hand under every perturbation."""
+        if self.in_hand is None or not self.grasp_ids:
+            return float("nan")
+        return float(self.in_hand.all(axis=0).mean())
 
     @property
     def worst_held(self) -> np.ndarray:
@@ -136,6 +160,7 @@ def robustness(
     t0 = time.perf_counter()
     n = len(candidates)
     held = np.zeros((len(perturbations), n), bool)
+    kept_in_hand = np.zeros((len(perturbations), n), bool)
     scores = np.zeros((len(perturbations), n))
     for k, p in enumerate(perturbations):
         if not n:
@@ -146,9 +171,13 @@ def robustness(
         cands = [noisy_candidate(c, p, rng) for c in candidates]
         trajs = TrialRunner(scene, perturbed_trial(trial, p), nthread=workers).run(cands)
         results = {r.candidate_id: r for r in score_candidates(cands, trajs, metric)}
+        in_hand_by_id: dict[str, bool] = {}
+        for t in trajs:
+            in_hand_by_id[t.candidate_id] = in_hand_by_id.get(t.candidate_id, True) and in_hand(t)
         for i, c in enumerate(cands):
             r = results[c.id]
             held[k, i] = r.outcome.kept
+            kept_in_hand[k, i] = in_hand_by_id[c.id]
             scores[k, i] = r.score
     return RobustnessResult(tuple(c.id for c in candidates), tuple(p.name for p in perturbations), held, scores,
-                            time.perf_counter() - t0)
+                            time.perf_counter() - t0, kept_in_hand)

@@ -265,6 +265,7 @@ def report_dict(evals: Sequence[ObjectEval], *, similarity: SimilarityConfig | N
 
     rb_objs: dict[str, dict[str, Any]] = {}
     held_all: list[np.ndarray] = []
+    hand_all: list[np.ndarray] = []
     names: tuple[str, ...] = ()
     for e in evals:
         r = e.robustness
@@ -272,16 +273,21 @@ def report_dict(evals: Sequence[ObjectEval], *, similarity: SimilarityConfig | N
             continue
         names = r.perturbations
         rb_objs[e.name] = {"grasps": len(r.grasp_ids), "fraction": _f(r.fraction),
+                           "fraction_in_hand": _f(r.in_hand_fraction),
                            "per_perturbation": {k: _f(v) for k, v in r.per_perturbation().items()},
                            "seconds": r.seconds}
         held_all.append(r.held)
+        if r.in_hand is not None:
+            hand_all.append(r.in_hand)
     if held_all:
         h = np.concatenate(held_all, axis=1)
         overall_rb: dict[str, Any] = {"grasps": int(h.shape[1]), "fraction": _f(float(h.all(axis=0).mean())) if h.size else None,
                                       "per_perturbation": {n: _f(float(h[i].mean())) if h.shape[1] else None
                                                            for i, n in enumerate(names)}}
+        ih = np.concatenate(hand_all, axis=1) if hand_all else np.zeros((0, 0), bool)
+        overall_rb["fraction_in_hand"] = _f(float(ih.all(axis=0).mean())) if ih.size else None
     else:
-        overall_rb = {"grasps": 0, "fraction": None, "per_perturbation": {}}
+        overall_rb = {"grasps": 0, "fraction": None, "fraction_in_hand": None, "per_perturbation": {}}
     out["robustness"] = {"perturbations": list(names), "objects": rb_objs, "overall": overall_rb}
 
     tp_objs: dict[str, dict[str, Any]] = {}

@@ -368,3 +368,20 @@ def test_pbss_eval_input_errors(cube_run: tuple[Path, Path], tmp_path: Path, cap
     assert main(["eval", str(run), "--reference", str(tmp_path / "missing.xml"), "--out", str(tmp_path / "o"),
                  "--no-robustness"]) == 2
     assert "neither a grasps XML" in capsys.readouterr().err
+
+
+def test_in_hand_is_a_physical_criterion() -> None:
+    from pbss_engine.eval_robustness import in_hand
+    from pbss_engine.trial import Trajectory
+
+    def traj(dz: float, angle_deg: float, fell: bool = False) -> Trajectory:
+        q = np.array([np.cos(np.radians(angle_deg) / 2), np.sin(np.radians(angle_deg) / 2), 0.0, 0.0])
+        poses = np.array([[0, 0, 0, 1, 0, 0, 0], [0, 0, dz, *q]], float)
+        z = np.zeros((2, 3))
+        return Trajectory("c", 0, "outer", np.zeros(2), poses, z.astype(np.int16), z, np.zeros((1, 1), np.float32),
+                          np.zeros(1), fell, 100)
+
+    assert in_hand(traj(-0.004, 4.0))
+    assert not in_hand(traj(-0.006, 0.0))
+    assert not in_hand(traj(0.0, 6.0))
+    assert not in_hand(traj(0.0, 0.0, fell=True))
