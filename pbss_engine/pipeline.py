@@ -279,10 +279,13 @@ def run_candidates(cfg: RunConfig, obj: ObjectMesh, gripper: Gripper) -> list[Ca
 
 
 def _check_out(out: Path, digest: str, force: bool) -> list[Path]:
-    """Existing resumable parts of this config; refuses to mix runs."""
-    if force and out.exists():
-        shutil.rmtree(out)
+    """Existing resumable parts of this config; refuses to mix runs or to touch foreign folders."""
     progress = out / "parts" / "progress.json"
+    is_run = (out / "run.json").exists() or progress.exists()
+    if out.exists() and not is_run and (not out.is_dir() or any(out.iterdir())):
+        raise InputError(f"--out '{out}' exists and is not a PBSS run folder: choose another --out")
+    if force and is_run:
+        shutil.rmtree(out)
     if progress.exists():
         prev = json.loads(progress.read_text())
         if prev.get("config_digest") != digest:
@@ -308,11 +311,9 @@ def run_pipeline(
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     out = Path(out or cfg.out or default_out(cfg))
-    digest = config_digest(cfg)
-    parts = _check_out(out, digest, force)
-
-    gripper = load_gripper(cfg.gripper)
+    gripper = load_gripper(cfg.gripper)  # bad input fails here, before --force touches anything
     obj = prepare_object(cfg, gripper)
+    parts = _check_out(out, config_digest(cfg), force)
 
     t0 = time.perf_counter()
     candidates = run_candidates(cfg, obj, gripper)
@@ -331,6 +332,7 @@ def run_pipeline(
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "parts").mkdir(exist_ok=True)
+    digest = config_digest(cfg)
     atomic_write_bytes(out / "parts" / "progress.json", json.dumps({"config_digest": digest}).encode())
     save_candidates(out / "candidates.json", candidates, object_path=obj.path, gripper_name=gripper.name, scale=obj.scale)
     if observer is not None:

@@ -152,3 +152,17 @@ def test_demo_mug_has_inner_and_outer_grasps(cache_dir: Path, tmp_path: Path) ->
     assert run["candidates_by_mode"]["inner"] > 0 and run["candidates_by_mode"]["outer"] > 0
     modes = {g.mode for g in read_grasps_xml(tmp_path / "demo" / "grasps.xml").grasps}
     assert s.grasps > 0 and "outer" in modes
+
+
+def test_force_never_deletes_before_inputs_are_valid_or_foreign_folders(hst_run: Path, box_obj: Path, cache_dir: Path,
+                                                                         tmp_path: Path) -> None:
+    bad = load_config(None, small(box_obj, object=str(tmp_path / "missing.obj")))
+    with pytest.raises(InputError, match="does not exist"):
+        pipeline.run_pipeline(bad, out=hst_run, cache_dir=cache_dir, force=True)
+    assert (hst_run / "run.json").exists()  # the finished run survived
+    foreign = tmp_path / "my_documents"
+    foreign.mkdir()
+    (foreign / "thesis.tex").write_text("precious")
+    with pytest.raises(InputError, match="not a PBSS run folder"):
+        pipeline.run_pipeline(load_config(None, small(box_obj)), out=foreign, cache_dir=cache_dir, force=True)
+    assert (foreign / "thesis.tex").read_text() == "precious"
