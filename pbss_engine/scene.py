@@ -61,6 +61,11 @@ class PhysicsConfig:
     solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
     condim: int = 4
     torsional_friction: float = 0.003
+    # MuJoCo's soft contacts let a marginal grasp creep 0.05-0.1 mm per 0.1 s. noslip iterations
+    # remove the creep (~40 % more time per step with 3), but the creep is what tells marginal
+    # grasps apart: with 3, the share of "good" grasps that survive the robustness perturbations
+    # fell from 95 % to 93 % (benchmarks/calibrate_thresholds.py), so the default is off
+    noslip_iterations: int = 0
     material: str = DEFAULT_MATERIAL
     density: float | None = None  # kg/m³; overrides the material's
     friction: float | None = None  # pad–object sliding friction; overrides the material's
@@ -77,6 +82,8 @@ class PhysicsConfig:
             raise ConfigError(f"physics.density must be positive, got {self.density}")
         if self.friction is not None and not 0 <= self.friction <= 5:
             raise ConfigError(f"physics.friction must lie in [0, 5], got {self.friction}")
+        if not 0 <= self.noslip_iterations <= 100:
+            raise ConfigError(f"physics.noslip_iterations must lie in [0, 100], got {self.noslip_iterations}")
         if self.condim not in (1, 3, 4, 6):
             raise ConfigError(f"physics.condim must be 1, 3, 4 or 6, got {self.condim}")
 
@@ -159,6 +166,7 @@ def build_scene_spec(
     spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{physics.integrator.upper()}")
     spec.option.cone = getattr(mujoco.mjtCone, f"mjCONE_{physics.cone.upper()}")
     spec.option.impratio = physics.impratio
+    spec.option.noslip_iterations = physics.noslip_iterations
     spec.option.gravity = [0.0, 0.0, -9.81]
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 960
