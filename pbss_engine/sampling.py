@@ -36,6 +36,7 @@ uses its inverse, ``object_in_gripper``. Quaternions are wxyz.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 from collections.abc import Callable
@@ -168,6 +169,15 @@ class Candidate:
         )
 
 
+_Fn = TypeVar("_Fn", bound=Callable[..., Any])
+
+
+def _kernel(f: _Fn) -> _Fn:
+    """``numba.njit(cache=True, nogil=True)``: compiled once per machine (cached in __pycache__),
+    no threads of its own, the Python signature kept for the type checker."""
+    return cast(_Fn, numba.njit(cache=True, nogil=True)(f))
+
+
 # ---------------------------------------------------------------------------------------------
 # Point cloud and local frames
 
@@ -200,27 +210,52 @@ def surface_cloud(
     # each voxel keeps the normal of its sample nearest the centroid: averaging would invent
     # bisector normals at edges, which look antipodal across a box's diagonal
     d2 = np.einsum("ij,ij->i", pts - vp[inv], pts - vp[inv])
-    order = np.lexsort((d2, inv))
-    first = order[np.concatenate([[True], inv[order][1:] != inv[order][:-1]])]
-    return vp, nrm[first]
+    return vp, nrm[_k_nearest_per_voxel(d2, inv, len(cnt))]
+
+
+@_kernel
+def _k_nearest_per_voxel(d2, inv, nv):
+    """Per voxel, its sample of least d2 (ties: the first), as a stable sort by (voxel, d2) picks."""
+    best = np.full(nv, -1, np.int64)
+    for i in range(d2.shape[0]):
+        v = inv[i]
+        if best[v] < 0 or d2[i] < d2[best[v]]:
+            best[v] = i
+    return best
 
 
 def local_frames(
     points: F64, normals: F64, tree: cKDTree, idx: I64, nn_radius: float
 ) -> tuple[F64, F64]:
     """GPD's local frames at points[idx]: (normal, curvature axis), each (s, 3), from M = Σ n nᵀ."""
-    nbrs = tree.query_ball_point(points[idx], nn_radius)
-    counts = np.fromiter((len(n) for n in nbrs), dtype=np.int64, count=len(nbrs))
-    flat = np.fromiter((j for n in nbrs for j in n), dtype=np.int64, count=int(counts.sum()))
-    owner = np.repeat(np.arange(len(idx)), counts)
-    n = normals[flat]
-    m = np.einsum("ki,kj->kij", n, n).reshape(-1, 9)
-    mm = np.stack([np.bincount(owner, m[:, k], minlength=len(idx)) for k in range(9)], axis=1)
-    _, vec = np.linalg.eigh(mm.reshape(-1, 3, 3))
+    nbrs = tree.query_ball_point(points[idx], nn_radius)  # sorted indices, one list per sample
+    counts = np.fromiter(map(len, nbrs), dtype=np.int64, count=len(nbrs))
+    flat = np.fromiter(itertools.chain.from_iterable(nbrs), dtype=np.int64, count=int(counts.sum()))
+    mm, mean_n = _k_normal_moments(np.ascontiguousarray(normals), flat, counts)
+    _, vec = np.linalg.eigh(mm)
     normal = vec[:, :, 2]
-    mean_n = np.stack([np.bincount(owner, n[:, k], minlength=len(idx)) for k in range(3)], axis=1)
     sign = np.where(np.einsum("ki,ki->k", normal, mean_n) < 0.0, -1.0, 1.0)
     return normal * sign[:, None], vec[:, :, 0]
+
+
+@_kernel
+def _k_normal_moments(normals, flat, counts):
+    """Per sample, M = Σ n nᵀ (s, 3, 3) and Σ n (s, 3) over its neighbours normals[flat] (counts per
+    sample, in order), summed in the order np.bincount sums them."""
+    s = counts.shape[0]
+    mm = np.zeros((s, 3, 3))
+    mean = np.zeros((s, 3))
+    e = 0
+    for si in range(s):
+        for _ in range(counts[si]):
+            j = flat[e]
+            e += 1
+            for a in range(3):
+                na = normals[j, a]
+                mean[si, a] += na
+                for b in range(3):
+                    mm[si, a, b] += na * normals[j, b]
+    return mm, mean
 
 
 # ---------------------------------------------------------------------------------------------
@@ -354,15 +389,6 @@ def _outer_points(loc: F32, geo: _ModeGeometry, rot: F64) -> _Slabs:
 # Compiled kernels: single-threaded, float32 arithmetic exactly as the numpy expressions they
 # replace (numpy compares float32 arrays with a Python float in float32, so the thresholds come
 # in as np.float32), points visited in the order the numpy code stored them.
-
-_Fn = TypeVar("_Fn", bound=Callable[..., Any])
-
-
-def _kernel(f: _Fn) -> _Fn:
-    """``numba.njit(cache=True, nogil=True)``: compiled once per machine (cached in __pycache__),
-    no threads of its own, the Python signature kept for the type checker."""
-    return cast(_Fn, numba.njit(cache=True, nogil=True)(f))
-
 
 @_kernel
 def _bin_of32(y: Any, y0: Any, inv_bin: Any, top: Any) -> int:
@@ -1210,11 +1236,27 @@ def _dedup(origin: F64, axes: F64, cfg: SamplerConfig) -> I64:
         return np.arange(len(origin))
     ang = np.deg2rad(cfg.dedup_angle_deg)
     feat = np.concatenate([origin / cfg.dedup_pos, axes[:, 1] / ang, axes[:, 2] / ang], axis=1)
-    pairs = cKDTree(feat).query_pairs(1.0, p=np.inf, output_type="ndarray")
-    drop = np.zeros(len(origin), bool)
-    if len(pairs):
-        drop[pairs.max(axis=1)] = True
-    return np.flatnonzero(~drop)
+    order = np.argsort(feat[:, 0], kind="stable")
+    return np.flatnonzero(~_k_near_pairs_drop(np.ascontiguousarray(feat[order]), order))
+
+
+@_kernel
+def _k_near_pairs_drop(feat, order):
+    """Per pose, is it the later of some pair within 1 in every feature (Chebyshev distance ≤ 1, what
+    ``cKDTree.query_pairs(1.0, p=inf)`` finds)? feat: (n, m) sorted by its first column, order: the
+    poses' original indices; the sweep stops at the first pose more than 1 further along."""
+    n, m = feat.shape
+    drop = np.zeros(n, np.bool_)
+    for a in range(n):
+        for b in range(a + 1, n):
+            if feat[b, 0] - feat[a, 0] > 1.0:
+                break
+            d = 0.0
+            for k in range(1, m):
+                d = max(d, abs(feat[b, k] - feat[a, k]))
+            if d <= 1.0:
+                drop[max(order[a], order[b])] = True
+    return drop
 
 
 def _quat_from_mats(r: F64) -> F64:
