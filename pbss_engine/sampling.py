@@ -888,18 +888,70 @@ def _inner_reach(geo: _ModeGeometry, cfg: SamplerConfig) -> tuple[float, float, 
     return depth, -depth, y_max
 
 
-def _inner_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry, cfg: SamplerConfig) -> _InnerPoints:
-    """Like :func:`_group_points`, with x kept and the inner crop: the finger column widened by
-    the X search and the rounded clearance, from the fingertips' clearance up; the palm's slab."""
+def _inner_crop(origin: F64, axes: F64, geo: _ModeGeometry, cfg: SamplerConfig) -> tuple[F32, tuple[np.float32, ...]]:
+    """The hand transforms w (groups, 3, 4) of :func:`_inner_points` and its crop's limits."""
     clr = geo.clearance
     _, y_lo, y_max = _inner_reach(geo, cfg)
     hx_f, hx_p = geo.half_x + _X_SEARCH, geo.palm_half[0] + _X_SEARCH
     z_f, z_p = geo.tip_z - clr, geo.palm_z - clr
     py_lo, py_hi = -geo.palm_half[1], float(geo.placements.max()) + geo.palm_half[1]
     w = np.concatenate([axes, -np.einsum("gij,gj->gi", axes, origin)[..., None]], axis=2).astype(np.float32)
-    lims = _f32(hx_f, z_f, y_lo, y_max, hx_p, z_p, py_lo, py_hi)
+    return w, _f32(hx_f, z_f, y_lo, y_max, hx_p, z_p, py_lo, py_hi)
+
+
+def _inner_points(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry, cfg: SamplerConfig) -> _InnerPoints:
+    """Like :func:`_group_points`, with x kept and the inner crop: the finger column widened by
+    the X search and the rounded clearance, from the fingertips' clearance up; the palm's slab."""
+    w, lims = _inner_crop(origin, axes, geo, cfg)
     cols = _k_inner_points(w, np.ascontiguousarray(p1), *lims)
     return _InnerPoints(*cols)
+
+
+def _inner_open(p1: F32, origin: F64, axes: F64, geo: _ModeGeometry, cfg: SamplerConfig) -> NDArray[np.bool_]:
+    """Per group, does :func:`_first_gaps` find a gap between the walls? Groups without one yield no
+    inner grasp (:func:`_search_inner` drops them first), so they are skipped before their points
+    are gathered. The same points, thresholds and bins as :func:`_inner_points` and
+    :func:`_first_gaps`, without storing the points."""
+    w, lims = _inner_crop(origin, axes, geo, cfg)
+    _, _, y_max = _inner_reach(geo, cfg)
+    nb = int(np.ceil(y_max / _BIN)) + 1
+    thr = int(np.floor((2.0 * (geo.finger_bands[0][1] - geo.clearance) - _X_SEARCH - 2.0 * _BIN) / _BIN))
+    gap = _f32(geo.half_x - geo.clearance, geo.tip_z, geo.palm_z, 1.0 / _BIN)
+    return cast(NDArray[np.bool_], _k_inner_open(w, np.ascontiguousarray(p1), lims, gap, nb, thr))
+
+
+@_kernel
+def _k_inner_open(w, q, lims, gap, nb, thr):  # noqa: PLR0917
+    """:func:`_inner_open`: per group, the occupied bins of :func:`_first_gaps` from the points
+    :func:`_k_inner_points` keeps, and whether a run of free bins before an occupied one is ≥ thr."""
+    hx_f, z_f, y_lo, y_max, hx_p, z_p, py_lo, py_hi = lims
+    hx0, tip, palm, inv_bin = gap
+    groups, n = w.shape[0], q.shape[1]
+    out = np.zeros(groups, np.bool_)
+    occ = np.zeros(nb, np.bool_)
+    for g in range(groups):
+        occ[:] = False
+        for p in range(n):
+            a = abs(_k_dot4(w, g, 0, q, p))
+            if not a <= hx0:  # _first_gaps' column, the narrowest of the crops
+                continue
+            y, z = _k_dot4(w, g, 1, q, p), _k_dot4(w, g, 2, q, p)
+            kept = ((a <= hx_f and z >= z_f and y >= y_lo and y <= y_max)
+                    or (a <= hx_p and z >= z_p and y >= py_lo and y <= py_hi))
+            if kept and z >= tip and z <= palm and y >= 0.0:
+                occ[min(int(y * inv_bin), nb - 1)] = True
+        occ[0] = True  # the sample itself
+        occ[nb - 1] = False  # beyond the reach: no far wall
+        prev = -1
+        for i in range(nb):
+            run = -1
+            if occ[i]:
+                run = i - 1 - prev
+                prev = i
+            if run >= thr:
+                out[g] = True
+                break
+    return out
 
 
 @_kernel
@@ -1191,6 +1243,8 @@ def search_candidates(
             else:
                 gs = np.repeat(smp[_inner_gate(loc, g)], len(rot))
                 axes = np.einsum("kij,sjl->skil", rot, basis[gs[:: len(rot)]]).reshape(-1, 3, 3)
+                has_gap = _inner_open(p1, centres[gs], axes, g, config)
+                gs, axes = gs[has_gap], axes[has_gap]
                 f1 = _search_inner(_inner_points(p1, centres[gs], axes, g, config), axes, nrm32, g, config, owner=gs)
             # pass 2: turn each hand so its closing axis is the contacts' antipodal axis, search again
             refined = _align_y(axes[f1.group], f1.axis)

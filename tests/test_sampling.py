@@ -372,3 +372,73 @@ def test_hand_maxima_kernel_equals_numpy() -> None:
     got_f, got_p = _k_hand_maxima(w, q, *_f32(half_x, palm_hx, z_fin, z_palm), y0, inv, nb)
     np.testing.assert_array_equal(got_f, zf.reshape(g, nb))
     np.testing.assert_array_equal(got_p, zp.reshape(g, nb))
+
+
+def test_inner_open_equals_first_gaps() -> None:
+    """The inner gate's kernel finds a gap exactly where _first_gaps over the gathered points does,
+    on a tube's and the mug's groups (some open, some not)."""
+    from scipy.spatial import cKDTree
+
+    from pbss_engine.sampling import (
+        _first_gaps,
+        _inner_open,
+        _inner_points,
+        _mode_geometry,
+        _rotations,
+        local_frames,
+        surface_cloud,
+    )
+
+    hand = gripper().geometry
+    cfg = SamplerConfig()
+    geo = _mode_geometry("inner", hand, cfg)
+    rng = np.random.default_rng(5)
+    for mesh in (tube_mesh(), demo_mesh()):
+        pts, nrm = surface_cloud(mesh, num_points=cfg.num_points, voxel=cfg.voxel, rng=rng)
+        idx = rng.choice(len(pts), 60, replace=False)
+        normal, curv = local_frames(pts, nrm, cKDTree(pts), idx, cfg.nn_radius)
+        basis = np.stack([curv, np.cross(normal, curv), normal], axis=1)
+        axes = np.einsum("kij,sjl->skil", _rotations("inner", 8), basis).reshape(-1, 3, 3)
+        origin = np.repeat(pts[idx], 8, axis=0)
+        p1 = np.vstack([pts.T, np.ones(len(pts))]).astype(np.float32)
+        want = np.isfinite(_first_gaps(_inner_points(p1, origin, axes, geo, cfg), len(axes), geo, cfg))
+        got = _inner_open(p1, origin, axes, geo, cfg)
+        assert 0 < want.sum() < len(want)
+        np.testing.assert_array_equal(got, want)
+
+
+def test_dedup_kernel_equals_kd_tree_pairs() -> None:
+    """The sort-and-sweep de-duplication drops what cKDTree.query_pairs(1, p=inf) pairs drop."""
+    from scipy.spatial import cKDTree
+
+    from pbss_engine.sampling import _dedup
+
+    rng = np.random.default_rng(11)
+    cfg = SamplerConfig()
+    origin = rng.integers(0, 6, size=(3000, 3)) * 0.0007 + rng.normal(size=(3000, 3)) * 1e-4
+    axes = np.linalg.qr(rng.normal(size=(4, 3, 3)))[0][rng.integers(0, 4, 3000)]
+    ang = np.deg2rad(cfg.dedup_angle_deg)
+    feat = np.concatenate([origin / cfg.dedup_pos, axes[:, 1] / ang, axes[:, 2] / ang], axis=1)
+    pairs = cKDTree(feat).query_pairs(1.0, p=np.inf, output_type="ndarray")
+    drop = np.zeros(len(origin), bool)
+    drop[pairs.max(axis=1)] = True
+    assert 0 < drop.sum() < len(drop)
+    np.testing.assert_array_equal(_dedup(origin, axes, cfg), np.flatnonzero(~drop))
+
+
+def test_normal_moments_kernel_equals_bincount() -> None:
+    """M = Σ n nᵀ and Σ n per sample, summed in np.bincount's order: bit for bit."""
+    from pbss_engine.sampling import _k_normal_moments
+
+    rng = np.random.default_rng(13)
+    nrm = rng.normal(size=(200, 3))
+    counts = rng.integers(0, 30, size=50)
+    flat = rng.integers(0, 200, size=int(counts.sum()))
+    owner = np.repeat(np.arange(50), counts)
+    n = nrm[flat]
+    m = np.einsum("ki,kj->kij", n, n).reshape(-1, 9)
+    mm = np.stack([np.bincount(owner, m[:, k], minlength=50) for k in range(9)], axis=1).reshape(-1, 3, 3)
+    mean = np.stack([np.bincount(owner, n[:, k], minlength=50) for k in range(3)], axis=1)
+    got_mm, got_mean = _k_normal_moments(nrm, flat, counts)
+    np.testing.assert_array_equal(got_mm, mm)
+    np.testing.assert_array_equal(got_mean, mean)
