@@ -3,7 +3,7 @@
 Every viewer here (rerun, Foxglove, meshcat) draws triangle meshes, so each MuJoCo geom becomes one
 mesh expressed in its body's frame (the geom's own offset baked in); a frame then needs only the
 bodies' world poses. Quaternions are wxyz in PBSS (MuJoCo's order); rerun and Foxglove take xyzw,
-converted here and nowhere else.
+converted at the edge with :func:`pbss_engine.transforms.wxyz_to_xyzw`.
 """
 
 from __future__ import annotations
@@ -20,18 +20,6 @@ from pbss_engine.transforms import quat_to_mat
 
 VISUAL_GROUPS = (0, 1, 2)  # gripper geoms (0, 1) and the object's visual mesh (2)
 HULL_GROUP = 3  # the object's convex hulls (collision only)
-
-
-def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
-    """(..., 4) wxyz → (..., 4) xyzw."""
-    q = np.asarray(q, dtype=float)
-    return np.concatenate([q[..., 1:4], q[..., :1]], axis=-1)
-
-
-def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
-    """(..., 4) xyzw → (..., 4) wxyz."""
-    q = np.asarray(q, dtype=float)
-    return np.concatenate([q[..., 3:4], q[..., :3]], axis=-1)
 
 
 @dataclass(frozen=True)

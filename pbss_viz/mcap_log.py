@@ -12,7 +12,7 @@ Channels (log time = the ``replay`` time line of :mod:`pbss_viz.rerun_log`: tria
     /trial/outcome   JSON                      at each trial's end: outcome, score, St, Sr, tm, rm, colour
     /run/summary     JSON                      once: outcome counts, score histogram, metric thresholds
 
-Quaternions are converted to Foxglove's xyzw at the edge (:func:`pbss_viz.geometry.wxyz_to_xyzw`).
+Quaternions are converted to Foxglove's xyzw at the edge (:func:`pbss_engine.transforms.wxyz_to_xyzw`).
 """
 
 from __future__ import annotations
@@ -31,8 +31,9 @@ from pbss_engine.metric import MetricConfig
 from pbss_engine.pipeline import CandidateResult, RunSummary, count_outcomes
 from pbss_engine.sampling import Candidate
 from pbss_engine.scene import Scene
+from pbss_engine.transforms import wxyz_to_xyzw
 from pbss_engine.trial import Trajectory
-from pbss_viz.geometry import HULL_GROUP, body_poses, scene_meshes, viewed_bodies, wxyz_to_xyzw
+from pbss_viz.geometry import HULL_GROUP, body_poses, scene_meshes, viewed_bodies
 from pbss_viz.palette import outcome_rgb
 from pbss_viz.replay import RunReplay, StateReplayer, TrialView, interval_movement, running_scores
 from pbss_viz.rerun_log import FINGERS, FORCE_SCALE, HIST_BINS

@@ -48,8 +48,9 @@ from pbss_engine.metric import MetricConfig, Outcome
 from pbss_engine.pipeline import CandidateResult, RunSummary, count_outcomes
 from pbss_engine.sampling import Candidate
 from pbss_engine.scene import Scene
+from pbss_engine.transforms import wxyz_to_xyzw
 from pbss_engine.trial import Trajectory
-from pbss_viz.geometry import HULL_GROUP, body_poses, scene_meshes, viewed_bodies, wxyz_to_xyzw
+from pbss_viz.geometry import HULL_GROUP, body_poses, scene_meshes, viewed_bodies
 from pbss_viz.palette import NEUTRAL, outcome_rgb
 from pbss_viz.replay import RunReplay, StateReplayer, TrialView, interval_movement, running_scores
 

@@ -83,8 +83,7 @@ def _rows(path: Path) -> tuple[Counter[str], Counter[str], dict[str, set[str]]]:
 def test_quaternion_wxyz_to_xyzw_matches_rotation() -> None:
     from scipy.spatial.transform import Rotation
 
-    from pbss_engine.transforms import quat_to_mat
-    from pbss_viz.geometry import wxyz_to_xyzw, xyzw_to_wxyz
+    from pbss_engine.transforms import quat_to_mat, wxyz_to_xyzw, xyzw_to_wxyz
 
     rng = np.random.default_rng(5)
     q = rng.normal(size=(20, 4))
