@@ -113,27 +113,27 @@ def write_plots(out: Path, evals: Sequence[ObjectEval], data: dict[str, Any]) ->
         fig.savefig(out / name, dpi=90)
         files.append(name)
 
-    fig = Figure(figsize=(6, 3.5))
-    ax = fig.add_subplot()
-    ax.hist([e.scores for e in evals], bins=20, range=(0.8 if all(e.scores.min(initial=1) >= 0.8 for e in evals) else 0.0, 1.0),
-            stacked=True, label=names)
-    ax.set_xlabel("grasp score")
-    ax.set_ylabel("grasps")
-    ax.set_title("Scores of the kept grasps")
-    if len(names) <= 12:
-        ax.legend(fontsize=7)
-    save(fig, "scores.png")
+    def histogram(values: list[np.ndarray], labels: list[str], name: str, xlabel: str, ylabel: str, *,
+                  bins: int, value_range: tuple[float, float] | None = None, title: str | None = None,
+                  max_legend: int = 12) -> None:
+        """One stacked histogram, a series per object; a legend up to ``max_legend`` series."""
+        fig = Figure(figsize=(6, 3.5))
+        ax = fig.add_subplot()
+        ax.hist(values, bins=bins, range=value_range, stacked=True, label=labels)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        if title:
+            ax.set_title(title)
+        if len(labels) <= max_legend:
+            ax.legend(fontsize=7)
+        save(fig, name)
 
+    low = 0.8 if all(e.scores.min(initial=1) >= 0.8 for e in evals) else 0.0
+    histogram([e.scores for e in evals], names, "scores.png", "grasp score", "grasps", bins=20,
+              value_range=(low, 1.0), title="Scores of the kept grasps")
     oc = [e.centring.off_centring_mm[np.isfinite(e.centring.off_centring_mm)] for e in evals]
-    fig = Figure(figsize=(6, 3.5))
-    ax = fig.add_subplot()
-    ax.hist(oc, bins=30, stacked=True, label=names)
-    ax.set_xlabel("off-centring [mm]")
-    ax.set_ylabel("grasps")
-    ax.set_title("Off-centring of the kept grasps")
-    if len(names) <= 12:
-        ax.legend(fontsize=7)
-    save(fig, "off_centring.png")
+    histogram(oc, names, "off_centring.png", "off-centring [mm]", "grasps", bins=30,
+              title="Off-centring of the kept grasps")
 
     fig = Figure(figsize=(max(4.0, 0.8 * len(names) + 2), 3.5))
     ax = fig.add_subplot()
@@ -144,14 +144,9 @@ def write_plots(out: Path, evals: Sequence[ObjectEval], data: dict[str, Any]) ->
 
     sims = [e.similarity.best for e in evals if e.similarity is not None]
     if sims:
-        fig = Figure(figsize=(6, 3.5))
-        ax = fig.add_subplot()
-        ax.hist(sims, bins=20, range=(0.0, 1.0), stacked=True,
-                label=[e.name for e in evals if e.similarity is not None])
-        ax.set_xlabel("similarity of the best match")
-        ax.set_ylabel("reference grasps")
-        ax.legend(fontsize=7)
-        save(fig, "similarity.png")
+        histogram(sims, [e.name for e in evals if e.similarity is not None], "similarity.png",
+                  "similarity of the best match", "reference grasps", bins=20, value_range=(0.0, 1.0),
+                  max_legend=len(sims))
 
     def per_object(section: str, key: str, scale: float = 1.0) -> list[float]:
         objs = data[section]["objects"]
