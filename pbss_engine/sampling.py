@@ -53,7 +53,7 @@ from scipy.spatial import cKDTree
 
 from pbss_engine.errors import ConfigError, InputError
 from pbss_engine.gripper import HandGeometry
-from pbss_engine.transforms import Pose
+from pbss_engine.transforms import Pose, mat_to_quat
 
 GraspMode = Literal["outer", "inner"]
 ModeRequest = Literal["outer", "inner", "both"]
@@ -1313,40 +1313,10 @@ def _k_near_pairs_drop(feat, order):
     return drop
 
 
-def _quat_from_mats(r: F64) -> F64:
-    """wxyz (n, 4), w ≥ 0, from rotation matrices (n, 3, 3); vectorised Shepperd."""
-    tr = np.trace(r, axis1=1, axis2=2)
-    diag = np.stack([tr, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], axis=1)
-    best = np.argmax(diag, axis=1)
-    q = np.empty((len(r), 4))
-    rows = np.arange(len(r))
-    for b in range(4):
-        m = rows[best == b]
-        rr = r[m]
-        if b == 0:
-            s = 2.0 * np.sqrt(1.0 + tr[m])
-            q[m] = np.stack([0.25 * s, (rr[:, 2, 1] - rr[:, 1, 2]) / s, (rr[:, 0, 2] - rr[:, 2, 0]) / s,
-                             (rr[:, 1, 0] - rr[:, 0, 1]) / s], 1)
-        elif b == 1:
-            s = 2.0 * np.sqrt(1.0 + rr[:, 0, 0] - rr[:, 1, 1] - rr[:, 2, 2])
-            q[m] = np.stack([(rr[:, 2, 1] - rr[:, 1, 2]) / s, 0.25 * s, (rr[:, 0, 1] + rr[:, 1, 0]) / s,
-                             (rr[:, 0, 2] + rr[:, 2, 0]) / s], 1)
-        elif b == 2:
-            s = 2.0 * np.sqrt(1.0 + rr[:, 1, 1] - rr[:, 0, 0] - rr[:, 2, 2])
-            q[m] = np.stack([(rr[:, 0, 2] - rr[:, 2, 0]) / s, (rr[:, 0, 1] + rr[:, 1, 0]) / s, 0.25 * s,
-                             (rr[:, 1, 2] + rr[:, 2, 1]) / s], 1)
-        else:
-            s = 2.0 * np.sqrt(1.0 + rr[:, 2, 2] - rr[:, 0, 0] - rr[:, 1, 1])
-            q[m] = np.stack([(rr[:, 1, 0] - rr[:, 0, 1]) / s, (rr[:, 0, 2] + rr[:, 2, 0]) / s,
-                             (rr[:, 1, 2] + rr[:, 2, 1]) / s, 0.25 * s], 1)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return np.asarray(q * np.where(q[:, :1] < 0.0, -1.0, 1.0))
-
-
 def _make(mode: GraspMode, rot: F64, origin: F64, width: F64, sample: F64) -> list[Candidate]:
     """Candidates from gripper-in-object rotations (n, 3, 3) and origins (n, 3). The quaternions
-    come out unit and w ≥ 0 from :func:`_quat_from_mats`, so the poses are built as they are."""
-    q = _quat_from_mats(rot)
+    come out unit and w ≥ 0 from :func:`~pbss_engine.transforms.mat_to_quat`, so the poses are built as they are."""
+    q = mat_to_quat(rot)
     inv_q = q * np.array([1.0, -1.0, -1.0, -1.0])
     inv_p = -np.einsum("nji,nj->ni", rot, origin)  # −Rᵀ p
     key_fmt = f"{mode}:" + ",".join(["{:.4f}"] * 7)

@@ -56,25 +56,35 @@ def quat_to_mat(q: ArrayLike) -> FloatArray:
 
 
 def mat_to_quat(m: ArrayLike) -> FloatArray:
-    """wxyz quaternions (..., 4), w ≥ 0, from rotation matrices (..., 3, 3)."""
+    """wxyz quaternions (..., 4), unit, w ≥ 0, from rotation matrices (..., 3, 3); vectorised Shepperd."""
     mats = np.asarray(m, dtype=float)
-    flat = mats.reshape(-1, 3, 3)
-    out = np.empty((flat.shape[0], 4))
-    for i, r in enumerate(flat):
-        t = np.trace(r)
-        if t > 0.0:
-            s = 2.0 * np.sqrt(t + 1.0)
-            out[i] = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
-        elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-            out[i] = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
-        elif r[1, 1] > r[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-            out[i] = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
+    r = mats.reshape(-1, 3, 3)
+    tr = np.trace(r, axis1=1, axis2=2)
+    diag = np.stack([tr, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], axis=1)
+    best = np.argmax(diag, axis=1)
+    q = np.empty((len(r), 4))
+    rows = np.arange(len(r))
+    for b in range(4):
+        idx = rows[best == b]
+        rr = r[idx]
+        if b == 0:
+            s = 2.0 * np.sqrt(1.0 + tr[idx])
+            q[idx] = np.stack([0.25 * s, (rr[:, 2, 1] - rr[:, 1, 2]) / s, (rr[:, 0, 2] - rr[:, 2, 0]) / s,
+                             (rr[:, 1, 0] - rr[:, 0, 1]) / s], 1)
+        elif b == 1:
+            s = 2.0 * np.sqrt(1.0 + rr[:, 0, 0] - rr[:, 1, 1] - rr[:, 2, 2])
+            q[idx] = np.stack([(rr[:, 2, 1] - rr[:, 1, 2]) / s, 0.25 * s, (rr[:, 0, 1] + rr[:, 1, 0]) / s,
+                             (rr[:, 0, 2] + rr[:, 2, 0]) / s], 1)
+        elif b == 2:
+            s = 2.0 * np.sqrt(1.0 + rr[:, 1, 1] - rr[:, 0, 0] - rr[:, 2, 2])
+            q[idx] = np.stack([(rr[:, 0, 2] - rr[:, 2, 0]) / s, (rr[:, 0, 1] + rr[:, 1, 0]) / s, 0.25 * s,
+                             (rr[:, 1, 2] + rr[:, 2, 1]) / s], 1)
         else:
-            s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-            out[i] = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
-    return quat_normalize(out).reshape(mats.shape[:-2] + (4,))
+            s = 2.0 * np.sqrt(1.0 + rr[:, 2, 2] - rr[:, 0, 0] - rr[:, 1, 1])
+            q[idx] = np.stack([(rr[:, 1, 0] - rr[:, 0, 1]) / s, (rr[:, 0, 2] + rr[:, 2, 0]) / s,
+                             (rr[:, 1, 2] + rr[:, 2, 1]) / s, 0.25 * s], 1)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return np.asarray(q * np.where(q[:, :1] < 0.0, -1.0, 1.0)).reshape(mats.shape[:-2] + (4,))
 
 
 def quat_rotate(q: ArrayLike, v: ArrayLike) -> FloatArray:
