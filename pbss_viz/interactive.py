@@ -36,7 +36,7 @@ from pbss_engine.errors import InputError, MissingDependencyError
 from pbss_engine.metric import MetricConfig, score_poses
 from pbss_engine.sampling import Candidate
 from pbss_engine.scene import Scene
-from pbss_engine.transforms import quat_to_mat
+from pbss_engine.transforms import Pose
 from pbss_engine.trial import TrialConfig, TrialRunner
 from pbss_viz.geometry import VISUAL_GROUPS, scene_meshes, viewed_bodies
 from pbss_viz.palette import NEUTRAL, outcome_hex, outcome_rgb
@@ -158,13 +158,6 @@ def _meshcat() -> tuple[Any, Any, Any, Any]:
 
 def _mcpath(path: str) -> Any:
     return _meshcat()[2](tuple(p for p in path.split("/") if p))
-
-
-def _matrix(pos: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
-    m = np.eye(4)
-    m[:3, :3] = quat_to_mat(quat_wxyz)
-    m[:3, 3] = pos
-    return m
 
 
 class Hub:
@@ -334,7 +327,7 @@ class MeshcatScene:
 
     def pose(self, data: mujoco.MjData) -> None:
         for b in self.bodies:
-            m = _matrix(data.xpos[b], data.xquat[b])
+            m = Pose.from_arrays(data.xpos[b], data.xquat[b]).as_matrix()
             self._set(self._cmd.SetTransform(m, _mcpath(f"/pbss/world/{self.model.body(b).name}")))
 
     def colour(self, rgb: tuple[int, int, int] | None) -> None:
