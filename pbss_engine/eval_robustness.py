@@ -17,13 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from pbss_engine.errors import InputError
+from pbss_engine.eval_similarity import rotation_distance
 from pbss_engine.gripper import Gripper
 from pbss_engine.mesh import DecompositionConfig, ObjectMesh
 from pbss_engine.metric import MetricConfig
 from pbss_engine.pipeline import score_candidates
 from pbss_engine.sampling import Candidate
 from pbss_engine.scene import PhysicsConfig, prepare_scene
-from pbss_engine.transforms import Pose, axis_angle_quat, quat_conj, quat_mul
+from pbss_engine.transforms import Pose, axis_angle_quat
 from pbss_engine.trial import Trajectory, TrialConfig, TrialRunner
 
 
@@ -103,8 +104,8 @@ def in_hand(t: Trajectory, *, hold_m: float = HOLD_M, hold_rad: float = HOLD_RAD
     if t.fell:
         return False
     dp = float(np.linalg.norm(t.poses[-1, :3] - t.poses[0, :3]))
-    dq = quat_mul(t.poses[-1, 3:], quat_conj(t.poses[0, 3:]))
-    return dp <= hold_m and 2.0 * float(np.arccos(min(1.0, abs(float(dq[0]))))) <= hold_rad
+    angle = float(rotation_distance(t.poses[-1, 3:], t.poses[0, 3:])) * np.pi
+    return dp <= hold_m and angle <= hold_rad
 
 
 @dataclass(frozen=True)
