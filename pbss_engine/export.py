@@ -135,3 +135,153 @@ def write_grasps_npz(path: Path, gs: GraspSet) -> None:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
     atomic_write_bytes(Path(path), buf.getvalue())
+
+
+# -- ACRONYM-style HDF5 and the flat table ---------------------------------------------------------
+
+H5_SOURCE = "pbss"  # the quality group: grasps/qualities/pbss/...
+
+
+def write_grasps_h5(
+    path: Path,
+    gs: GraspSet,
+    *,
+    rejected: Sequence[Grasp],
+    obj: dict[str, object],
+    gripper: dict[str, object],
+) -> None:
+    """One object's grasps, ACRONYM's layout (Eppner et al., ICRA 2021), written atomically.
+
+    Rows are the dataset's grasps (``gs``: good and discovered, as in grasps.xml) followed by the
+    rejected attempts (bad, fall, unstable candidates, and a discovered candidate's starting pose),
+    so a learner sees positives and negatives. ``grasps/transforms`` (n, 4, 4) is g_ref in the
+    object's mesh frame [m]; ``grasps/qualities/pbss/object_in_gripper`` (n,) is 1 exactly for the
+    rows of grasps.xml; ``.../score`` the PBSS score. ``grasps/pbss/{id,kind,mode,width}`` say which
+    candidate each row is. ``obj``: file, scale, density, friction, mass (+ anything else, stored as
+    ``object/<key>``); ``gripper``: type, configuration, and extras under ``gripper/``.
+    """
+    import io
+
+    import h5py
+
+    rows = [*gs.grasps, *rejected]
+    n = len(rows)
+    label = np.array([1] * len(gs.grasps) + [0] * len(rejected), np.int8)
+    buf = io.BytesIO()
+    with h5py.File(buf, "w", track_order=True) as f:
+        f.attrs["generator"] = gs.generator
+        f.attrs["frame"] = FRAME_NOTE
+        g = f.create_group("grasps")
+        g.create_dataset("transforms", data=np.array([r.gripper_in_object.as_matrix() for r in rows]).reshape(n, 4, 4))
+        q = g.create_group(f"qualities/{H5_SOURCE}")
+        q.create_dataset("object_in_gripper", data=label)
+        q.create_dataset("score", data=np.array([r.score for r in rows], np.float64))
+        p = g.create_group(H5_SOURCE)
+        for key, values in (("id", [r.id for r in rows]), ("kind", [r.kind for r in rows]), ("mode", [r.mode for r in rows])):
+            p.create_dataset(key, data=np.array(values, dtype=object), dtype=h5py.string_dtype())
+        p.create_dataset("width", data=np.array([r.width for r in rows], np.float64))
+        for group, meta in (("object", obj), ("gripper", gripper)):
+            grp = f.create_group(group)
+            for key, value in meta.items():
+                grp.create_dataset(key, data=value if not isinstance(value, str) else np.array(value, dtype=object),
+                                   dtype=h5py.string_dtype() if isinstance(value, str) else None)
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+@dataclass(frozen=True)
+class H5Grasps:
+    """An ACRONYM-style file read back: ``transforms`` (n, 4, 4) g_ref in the object frame."""
+
+    transforms: np.ndarray
+    object_in_gripper: np.ndarray
+    score: np.ndarray
+    ids: list[str]
+    kinds: list[str]
+    modes: list[str]
+    widths: np.ndarray
+    obj: dict[str, object]
+    gripper: dict[str, object]
+
+
+def read_grasps_h5(path: Path) -> H5Grasps:
+    import h5py
+
+    p = Path(path)
+    try:
+        f = h5py.File(p, "r")
+    except OSError as e:
+        raise InputError(f"cannot read HDF5 grasps '{p}': {e}") from None
+
+    def text(ds: h5py.Dataset) -> list[str]:
+        return [x.decode() if isinstance(x, bytes) else str(x) for x in ds[()]]
+
+    def meta(grp: h5py.Group) -> dict[str, object]:
+        out: dict[str, object] = {}
+        for k, ds in grp.items():
+            v = ds[()]
+            out[k] = v.decode() if isinstance(v, bytes) else v
+        return out
+
+    with f:
+        if "grasps/transforms" not in f:
+            raise InputError(f"'{p}' is not an ACRONYM-style grasp file (no grasps/transforms)")
+        q = f[f"grasps/qualities/{H5_SOURCE}"]
+        pb = f[f"grasps/{H5_SOURCE}"]
+        return H5Grasps(
+            transforms=f["grasps/transforms"][()],
+            object_in_gripper=q["object_in_gripper"][()],
+            score=q["score"][()],
+            ids=text(pb["id"]),
+            kinds=text(pb["kind"]),
+            modes=text(pb["mode"]),
+            widths=pb["width"][()],
+            obj=meta(f["object"]),
+            gripper=meta(f["gripper"]),
+        )
+
+
+TABLE_COLUMNS = ("object", "grasp_id", "kind", "mode", "object_in_gripper", "score", "width",
+                 "pos_x", "pos_y", "pos_z", "quat_w", "quat_x", "quat_y", "quat_z")
+
+
+def table_rows(name: str, h5: H5Grasps) -> list[tuple[object, ...]]:
+    """One object's rows of the flat grasp table: the gripper in the object frame, m and wxyz."""
+    from pbss_engine.transforms import mat_to_quat
+
+    quats = mat_to_quat(h5.transforms[:, :3, :3]) if len(h5.transforms) else np.zeros((0, 4))
+    rows = []
+    for i in range(len(h5.ids)):
+        p, qq = h5.transforms[i, :3, 3], quats[i]
+        rows.append((name, h5.ids[i], h5.kinds[i], h5.modes[i], int(h5.object_in_gripper[i]), float(h5.score[i]),
+                     float(h5.widths[i]), *map(float, p), *map(float, qq)))
+    return rows
+
+
+def write_table(path: Path, rows: Sequence[tuple[object, ...]], *, fmt: str) -> None:
+    """The flat table of a dataset's grasps, CSV or Parquet (pyarrow), written atomically."""
+    import io
+
+    if fmt == "csv":
+        import csv
+
+        text = io.StringIO()
+        w = csv.writer(text, lineterminator="\n")
+        w.writerow(TABLE_COLUMNS)
+        for r in rows:
+            w.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in r])
+        atomic_write_bytes(Path(path), text.getvalue().encode())
+        return
+    if fmt != "parquet":
+        raise InputError(f"table format '{fmt}' is unknown: use csv or parquet")
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        from pbss_engine.errors import MissingDependencyError
+
+        raise MissingDependencyError("pyarrow", "the Parquet grasp table") from None
+    cols: list[list[object]] = [[r[i] for r in rows] for i in range(len(TABLE_COLUMNS))]
+    table = pa.table(dict(zip(TABLE_COLUMNS, cols, strict=True)))
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    atomic_write_bytes(Path(path), sink.getvalue().to_pybytes())

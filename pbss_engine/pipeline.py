@@ -26,7 +26,7 @@ import numpy as np
 from pbss_engine import __version__
 from pbss_engine.config import RunConfig, save_config
 from pbss_engine.errors import InputError
-from pbss_engine.export import Grasp, GraspSet, write_grasps_npz, write_grasps_xml
+from pbss_engine.export import Grasp, GraspSet, write_grasps_h5, write_grasps_npz, write_grasps_xml
 from pbss_engine.gripper import Gripper, load_gripper
 from pbss_engine.mesh import ObjectMesh, atomic_write_bytes, load_mesh
 from pbss_engine.metric import MetricConfig, Outcome, Score, score_poses, worst
@@ -278,6 +278,184 @@ def run_candidates(cfg: RunConfig, obj: ObjectMesh, gripper: Gripper) -> list[Ca
     return candidates
 
 
+def load_inputs(cfg: RunConfig) -> tuple[Gripper, ObjectMesh]:
+    """The gripper and the object of ``cfg``: bad input fails here, before anything is written."""
+    gripper = load_gripper(cfg.gripper)
+    return gripper, prepare_object(cfg, gripper)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """Everything a run needs before simulating. Picklable, so a worker process or another machine
+    can make it; ``scene_files`` carries the scene folder's bytes for runs that keep their own copy."""
+
+    cfg: RunConfig
+    candidates: tuple[Candidate, ...]
+    obj: dict[str, Any]  # run.json's "object" section
+    gripper: dict[str, Any]  # run.json's "gripper" section
+    scene_xml: str  # the cached scene MJCF, on the machine that prepared it
+    scene: dict[str, Any]  # hulls, mass_kg, cached, decomposition_seconds, decomposition_cached
+    scene_files: dict[str, bytes] = field(repr=False)
+    timings: dict[str, float] = field(default_factory=dict)  # sampling, scene, decomposition
+
+
+def prepare(cfg: RunConfig, *, cache_dir: Path | None = None,
+            inputs: tuple[Gripper, ObjectMesh] | None = None) -> Prepared:
+    """Sample the candidates and build the scene (CoACD, cached) of one object."""
+    gripper, obj = inputs or load_inputs(cfg)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    candidates = run_candidates(cfg, obj, gripper)
+    timings["sampling"] = time.perf_counter() - t0
+    if not candidates:
+        raise InputError(
+            f"the sampler found no viable grasp for '{obj.path}' with {gripper.name} "
+            f"(object extents {', '.join(f'{e * 1000:.1f}' for e in obj.extents)} mm, opening "
+            f"{gripper.geometry.max_opening * 1000:.1f} mm): raise --samples, check --scale, or try --fit"
+        )
+    t0 = time.perf_counter()
+    scene = prepare_scene(obj, gripper, physics=cfg.physics, decomposition=cfg.decomposition, cache_dir=cache_dir)
+    timings["scene"] = time.perf_counter() - t0
+    timings["decomposition"] = 0.0 if scene.decomposition_cached else scene.decomposition_seconds
+    folder = Path(scene.xml_path).parent
+    files = {p.name: p.read_bytes() for p in sorted(folder.iterdir())
+             if p.is_file() and not p.name.startswith(".") and p.suffix != ".lock"}
+    return Prepared(
+        cfg=cfg,
+        candidates=tuple(candidates),
+        obj={"path": obj.path, "scale": obj.scale, "scale_reason": obj.scale_reason, "digest": obj.digest,
+             "watertight": obj.watertight, "extents_m": [float(x) for x in obj.extents]},
+        gripper={"name": gripper.name, "source": gripper.source, "digest": gripper.digest,
+                 "max_opening_m": gripper.geometry.max_opening, "force_n": gripper.force_n},
+        scene_xml=scene.xml_path,
+        scene={"hulls": scene.hulls, "mass_kg": scene.mass_kg, "cached": scene.cached,
+               "decomposition_seconds": scene.decomposition_seconds,
+               "decomposition_cached": scene.decomposition_cached},
+        scene_files=files,
+        timings=timings,
+    )
+
+
+def finished_digest(out: Path) -> str | None:
+    """The config digest of the finished run in ``out``, or None when it holds none."""
+    try:
+        return str(json.loads((Path(out) / "run.json").read_text())["config_digest"])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+class RunFolder:
+    """A run's output folder: resumable parts while it runs, the dataset once it ends.
+
+    Every file is written atomically; ``run.json`` is written last, so a folder with it is a
+    finished run and one without it resumes from its ``parts/``.
+    """
+
+    def __init__(self, out: Path, cfg: RunConfig, *, force: bool = False) -> None:
+        self.out = Path(out)
+        self.cfg = cfg
+        self.digest = config_digest(cfg)
+        self._parts = _check_out(self.out, self.digest, force)
+
+    def start(self, prep: Prepared) -> list[Trajectory]:
+        """Write the candidates and the scene copy; return the trajectories finished earlier."""
+        out = self.out
+        (out / "parts").mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(out / "parts" / "progress.json", json.dumps({"config_digest": self.digest}).encode())
+        save_candidates(out / "candidates.json", list(prep.candidates), object_path=prep.obj["path"],
+                        gripper_name=prep.gripper["name"], scale=prep.obj["scale"])
+        # the run carries its own copy of the scene, so it replays after the cache is cleared or moved
+        for name, data in prep.scene_files.items():
+            atomic_write_bytes(out / "scene" / name, data)
+        done: list[Trajectory] = []
+        for p in self._parts:
+            done.extend(load_trajectories(p))
+        return done
+
+    def save_part(self, trajs: Sequence[Trajectory], name: str | None = None) -> None:
+        if not trajs:
+            return
+        parts = self.out / "parts"
+        name = name or f"part_{len(list(parts.glob('part_*.npz'))):05d}"
+        save_trajectories(parts / f"{name}.npz", trajs)
+
+    def finish(self, prep: Prepared, trajectories: list[Trajectory], *, simulation_s: float, workers: int,
+               resumed: int, t_start: float) -> tuple[RunSummary, list[CandidateResult]]:
+        """Score every candidate, write the dataset and, last, ``run.json``."""
+        out, cfg = self.out, self.cfg
+        timings = dict(prep.timings)
+        timings["simulation"] = simulation_s
+        t0 = time.perf_counter()
+        results = score_candidates(prep.candidates, trajectories, cfg.metric)
+        timings["scoring"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        order = {c.id: i for i, c in enumerate(prep.candidates)}
+        trajectories = sorted(trajectories, key=lambda t: (order[t.candidate_id], t.gravity_id))
+        save_trajectories(out / "trajectories.npz", trajectories)
+        gs = grasp_set(results, obj=prep.obj["path"], scale=prep.obj["scale"], gripper=prep.gripper["name"])
+        write_grasps_xml(out / "grasps.xml", gs)
+        write_grasps_npz(out / "grasps.npz", gs)
+        write_grasps_h5(out / "grasps.h5", gs, rejected=rejected_attempts(results),
+                        obj=self._h5_object(prep), gripper=self._h5_gripper(prep))
+        write_results(out / "results.json", results, cfg.metric)
+        timings["export"] = time.perf_counter() - t0
+        timings["total"] = time.perf_counter() - t_start
+        counts = count_outcomes(results)
+        valid = counts["good"] + counts["discovered"]
+        # the paper's Table 1: from sampling start to the end of validation, per grasp above threshold
+        pipeline_time = timings["sampling"] + timings["scene"] - timings["decomposition"] + timings["simulation"]
+        timings["per_valid_grasp"] = pipeline_time / valid if valid else float("nan")
+        scene_info = {"xml": "scene/scene.xml", "cache_xml": prep.scene_xml, **prep.scene}
+        run_json = {
+            "generator": f"pbss {__version__}",
+            "config": cfg.to_json(),
+            "config_digest": self.digest,
+            "versions": versions(),
+            "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "workers": workers},
+            "object": prep.obj,
+            "gripper": prep.gripper,
+            "scene": scene_info,
+            "counts": counts,
+            "candidates": len(prep.candidates),
+            "candidates_by_mode": {m: sum(c.mode == m for c in prep.candidates) for m in ("outer", "inner")},
+            "trials": len(trajectories),
+            "grasps": len(gs.grasps),
+            "resumed_candidates": resumed,
+            "timings_s": timings,
+        }
+        atomic_write_bytes(out / "config.json", save_config(cfg).encode())
+        atomic_write_bytes(out / "run.json", json.dumps(run_json, indent=2).encode())
+        shutil.rmtree(out / "parts", ignore_errors=True)
+        summary = RunSummary(out, counts, timings, len(trajectories), len(prep.candidates), len(gs.grasps),
+                             resumed, scene_info)
+        return summary, results
+
+    def _h5_object(self, prep: Prepared) -> dict[str, object]:
+        phys = self.cfg.physics
+        return {"file": prep.obj["path"], "scale": float(prep.obj["scale"]), "density": float(phys.object_density),
+                "friction": float(phys.object_friction), "mass": float(prep.scene["mass_kg"]),
+                "material": phys.material, "digest": prep.obj["digest"]}
+
+    def _h5_gripper(self, prep: Prepared) -> dict[str, object]:
+        g = prep.gripper
+        # ACRONYM's configuration is the open finger joint state; ours is each finger's travel at the start
+        return {"type": g["name"], "configuration": np.array([g["max_opening_m"] / 2.0]),
+                "max_opening": float(g["max_opening_m"]), "force": float(g["force_n"]), "source": g["source"]}
+
+
+def rejected_attempts(results: Sequence[CandidateResult]) -> list[Grasp]:
+    """The attempts that are not in the dataset, at the pose they were tried: bad, fall and unstable
+    candidates, and each discovered grasp's starting pose (it moved before it settled)."""
+    out = []
+    for r in results:
+        if r.outcome is Outcome.GOOD:
+            continue
+        kind = "unsettled" if r.outcome is Outcome.DISCOVERED else r.outcome.value
+        out.append(Grasp(r.candidate_id, kind, r.mode, r.score, r.width, r.object_in_gripper))
+    return out
+
+
 def _check_out(out: Path, digest: str, force: bool) -> list[Path]:
     """Existing resumable parts of this config; refuses to mix runs or to touch foreign folders."""
     progress = out / "parts" / "progress.json"
@@ -292,7 +470,7 @@ def _check_out(out: Path, digest: str, force: bool) -> list[Path]:
             raise InputError(
                 f"'{out}' holds an unfinished run with another config: pass --force to discard it or choose another --out"
             )
-        return sorted((out / "parts").glob("part_*.npz"))
+        return sorted((out / "parts").glob("*.npz"))
     if (out / "run.json").exists():
         raise InputError(f"'{out}' already holds a finished run: pass --force to overwrite it or choose another --out")
     return []
@@ -309,38 +487,16 @@ def run_pipeline(
 ) -> RunSummary:
     """The whole job. Returns counts and timings; everything else is in the run folder."""
     t_start = time.perf_counter()
-    timings: dict[str, float] = {}
     out = Path(out or cfg.out or default_out(cfg))
-    gripper = load_gripper(cfg.gripper)  # bad input fails here, before --force touches anything
-    obj = prepare_object(cfg, gripper)
-    parts = _check_out(out, config_digest(cfg), force)
-
-    t0 = time.perf_counter()
-    candidates = run_candidates(cfg, obj, gripper)
-    timings["sampling"] = time.perf_counter() - t0
-    if not candidates:
-        raise InputError(
-            f"the sampler found no viable grasp for '{obj.path}' with {gripper.name} "
-            f"(object extents {', '.join(f'{e * 1000:.1f}' for e in obj.extents)} mm, opening "
-            f"{gripper.geometry.max_opening * 1000:.1f} mm): raise --samples, check --scale, or try --fit"
-        )
-
-    t0 = time.perf_counter()
-    scene = prepare_scene(obj, gripper, physics=cfg.physics, decomposition=cfg.decomposition, cache_dir=cache_dir)
-    timings["scene"] = time.perf_counter() - t0
-    timings["decomposition"] = 0.0 if scene.decomposition_cached else scene.decomposition_seconds
-
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "parts").mkdir(exist_ok=True)
-    digest = config_digest(cfg)
-    atomic_write_bytes(out / "parts" / "progress.json", json.dumps({"config_digest": digest}).encode())
-    save_candidates(out / "candidates.json", candidates, object_path=obj.path, gripper_name=gripper.name, scale=obj.scale)
+    inputs = load_inputs(cfg)  # bad input fails here, before --force touches anything
+    folder = RunFolder(out, cfg, force=force)
+    prep = prepare(cfg, cache_dir=cache_dir, inputs=inputs)
+    trajectories = folder.start(prep)
+    scene = load_scene(prep.scene_xml)
+    candidates = list(prep.candidates)
     if observer is not None:
         observer.on_start(scene, candidates, cfg)
 
-    trajectories: list[Trajectory] = []
-    for p in parts:
-        trajectories.extend(load_trajectories(p))
     done_ids = {t.candidate_id for t in trajectories}
     resumed = len(done_ids)
     todo = [c for c in candidates if c.id not in done_ids]
@@ -353,9 +509,8 @@ def run_pipeline(
     pending: list[Trajectory] = []
 
     def flush() -> None:
-        if pending:
-            save_trajectories(out / "parts" / f"part_{len(list((out / 'parts').glob('part_*.npz'))):05d}.npz", pending)
-            pending.clear()
+        folder.save_part(pending)
+        pending.clear()
 
     def on_batch(trajs: list[Trajectory]) -> None:
         trajectories.extend(trajs)
@@ -374,61 +529,8 @@ def run_pipeline(
     workers = _workers(cfg)
     simulate(scene, todo, cfg.trial, workers=workers, backend=cfg.backend, on_batch=on_batch)
     flush()
-    timings["simulation"] = time.perf_counter() - t_sim
-
-    t0 = time.perf_counter()
-    results = score_candidates(candidates, trajectories, cfg.metric)
-    timings["scoring"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    order = {c.id: i for i, c in enumerate(candidates)}
-    trajectories.sort(key=lambda t: (order[t.candidate_id], t.gravity_id))
-    save_trajectories(out / "trajectories.npz", trajectories)
-    gs = grasp_set(results, obj=obj.path, scale=obj.scale, gripper=gripper.name)
-    write_grasps_xml(out / "grasps.xml", gs)
-    write_grasps_npz(out / "grasps.npz", gs)
-    write_results(out / "results.json", results, cfg.metric)
-    timings["export"] = time.perf_counter() - t0
-    timings["total"] = time.perf_counter() - t_start
-    counts = count_outcomes(results)
-    valid = counts["good"] + counts["discovered"]
-    # the paper's Table 1: from sampling start to the end of validation, per grasp above threshold
-    pipeline_time = timings["sampling"] + timings["scene"] - timings["decomposition"] + timings["simulation"]
-    timings["per_valid_grasp"] = pipeline_time / valid if valid else float("nan")
-    # the run carries its own copy of the scene, so it replays after the cache is cleared or moved
-    local = out / "scene"
-    shutil.rmtree(local, ignore_errors=True)
-    shutil.copytree(Path(scene.xml_path).parent, local)
-    scene_info = {
-        "xml": "scene/scene.xml",
-        "cache_xml": scene.xml_path,
-        "hulls": scene.hulls,
-        "mass_kg": scene.mass_kg,
-        "cached": scene.cached,
-        "decomposition_seconds": scene.decomposition_seconds,
-    }
-    run_json = {
-        "generator": f"pbss {__version__}",
-        "config": cfg.to_json(),
-        "config_digest": digest,
-        "versions": versions(),
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "workers": workers},
-        "object": {"path": obj.path, "scale": obj.scale, "scale_reason": obj.scale_reason, "digest": obj.digest,
-                   "watertight": obj.watertight, "extents_m": [float(x) for x in obj.extents]},
-        "gripper": {"name": gripper.name, "source": gripper.source, "digest": gripper.digest},
-        "scene": scene_info,
-        "counts": counts,
-        "candidates": len(candidates),
-        "candidates_by_mode": {m: sum(c.mode == m for c in candidates) for m in ("outer", "inner")},
-        "trials": len(trajectories),
-        "grasps": len(gs.grasps),
-        "resumed_candidates": resumed,
-        "timings_s": timings,
-    }
-    atomic_write_bytes(out / "run.json", json.dumps(run_json, indent=2).encode())
-    atomic_write_bytes(out / "config.json", save_config(cfg).encode())
-    shutil.rmtree(out / "parts", ignore_errors=True)
-    summary = RunSummary(out, counts, timings, len(trajectories), len(candidates), len(gs.grasps), resumed, scene_info)
+    summary, _ = folder.finish(prep, trajectories, simulation_s=time.perf_counter() - t_sim, workers=workers,
+                               resumed=resumed, t_start=t_start)
     if observer is not None:
         observer.on_end(summary)
     return summary
