@@ -12,17 +12,48 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
+import threading
 import time
+import traceback
 from importlib.metadata import entry_points
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import Any, NoReturn
 
 from pbss_engine import __version__
 from pbss_engine.errors import PbssError
 
 log = logging.getLogger("pbss")
+
+EXIT_ERROR = 2  # bad input: one line naming the problem and the fix
+EXIT_INTERNAL = 1  # a bug: one line, the traceback with -v
+EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
+EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with PBSS's error format: one line ``pbss: error: …`` on stderr, exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        hint = f" (see  {self.prog} --help)"
+        self.exit(EXIT_ERROR, f"pbss: error: {message}{hint}\n")
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C would be so that the same clean-up runs."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
+def _mjcf_arg(name: str | None) -> str | None:
+    """A gripper flag as given, or its MJCF path made absolute (relative to the working folder)."""
+    from pbss_engine.gripper import is_mjcf_path
+
+    return str(Path(name).absolute()) if name and is_mjcf_path(name) else name
 
 
 def _plugins() -> list[ModuleType]:
@@ -45,10 +76,13 @@ def _add_object_args(p: argparse.ArgumentParser, *, required: bool = True) -> No
     p.add_argument("--scale", type=float, default=None, help="file units to metres (default: inferred, mm or m)")
     p.add_argument("--fit", action="store_true", default=None, help="EGAD-style fit of the object to the gripper opening")
     p.add_argument("--material", default=None, help="object material preset (density, friction)")
+    p.add_argument("--bodies", choices=["refuse", "largest", "merge"], default=None,
+                   help="a mesh of several disconnected bodies: refuse it (default), keep the largest, "
+                        "or keep all as one rigid object")
 
 
 def build_parser(plugins: list[ModuleType]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="pbss",
         description="PBSS: physics-based self-supervised grasp pose detection (sample, validate in MuJoCo, export).",
     )
@@ -106,9 +140,10 @@ def build_parser(plugins: list[ModuleType]) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("recordings/demo"))
     p.add_argument("--gripper", default="franka_hand")
 
-    from pbss_engine import evaluate
+    from pbss_engine import batch, evaluate
 
     evaluate.add_command(sub)
+    batch.add_command(sub)
     for plugin in plugins:
         if hasattr(plugin, "add_commands"):
             plugin.add_commands(sub)
@@ -139,11 +174,13 @@ def cmd_grippers(args: argparse.Namespace) -> int:
 def _run_config(args: argparse.Namespace) -> Any:
     from pbss_engine.config import load_config
 
-    over: dict[str, Any] = {
-        "object": getattr(args, "object", None),
-        "gripper": getattr(args, "gripper", None),
+    obj = getattr(args, "object", None)
+    over: dict[str, Any] = {  # paths on the command line are relative to the working folder
+        "object": str(Path(obj).absolute()) if obj else None,
+        "gripper": _mjcf_arg(getattr(args, "gripper", None)),
         "scale": getattr(args, "scale", None),
         "fit_to_gripper": getattr(args, "fit", None),
+        "bodies": getattr(args, "bodies", None),
         "physics.material": getattr(args, "material", None),
         "sampler.num_samples": getattr(args, "samples", None),
         "sampler.num_orientations": getattr(args, "orientations", None),
@@ -315,7 +352,27 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dispatch(args: argparse.Namespace, parser: argparse.ArgumentParser, plugins: list[ModuleType]) -> int:
+    if args.command == "grippers":
+        return cmd_grippers(args)
+    if args.command == "prepare":
+        return cmd_prepare(args)
+    if args.command == "sample":
+        return cmd_sample(args)
+    if args.command == "run":
+        return cmd_run(args, plugins)
+    if args.command == "rescore":
+        return cmd_rescore(args)
+    if args.command == "demo":
+        return cmd_demo(args)
+    handler = getattr(args, "handler", None)
+    if handler is not None:
+        return int(handler(args))
+    parser.error(f"unknown command {args.command}")
+
+
 def main(argv: list[str] | None = None) -> int:
+    """``pbss``: 0 on success, 2 for bad input, 130/143 when interrupted/terminated, 1 for a bug."""
     if sys.platform.startswith("linux"):
         # offscreen rendering (videos, the inspector) needs the backend chosen before mujoco loads
         os.environ.setdefault("MUJOCO_GL", "egl")
@@ -323,33 +380,32 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser(plugins)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="pbss: %(message)s")
+    if not args.verbose:  # the libraries' own chatter is not for users; PBSS says what matters
+        logging.getLogger("trimesh").setLevel(logging.ERROR)
     if args.command is None:
         parser.print_help()
-        return 2
+        return EXIT_ERROR
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main else None
     try:
-        if args.command == "grippers":
-            return cmd_grippers(args)
-        if args.command == "prepare":
-            return cmd_prepare(args)
-        if args.command == "sample":
-            return cmd_sample(args)
-        if args.command == "run":
-            return cmd_run(args, plugins)
-        if args.command == "rescore":
-            return cmd_rescore(args)
-        if args.command == "demo":
-            return cmd_demo(args)
-        handler = getattr(args, "handler", None)
-        if handler is not None:
-            return int(handler(args))
-        parser.error(f"unknown command {args.command}")
+        return _dispatch(args, parser, plugins)
     except PbssError as e:
         print(f"pbss: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("\npbss: interrupted; finished batches are kept: run the same command again to resume", file=sys.stderr)
-        return 130
-    return 0
+        return EXIT_ERROR
+    except KeyboardInterrupt as e:
+        what, code = ("terminated", EXIT_TERMINATED) if isinstance(e, Terminated) else ("interrupted", EXIT_INTERRUPTED)
+        print(f"\npbss: {what}; finished batches are kept: run the same command again to resume", file=sys.stderr)
+        return code
+    except Exception as e:  # a bug: say so in one line, the traceback only on request
+        if args.verbose:
+            traceback.print_exc()
+        text = " ".join(str(e).split())[:300]
+        print(f"pbss: internal error: {type(e).__name__}: {text} (run with -v for the traceback, and please report it)",
+              file=sys.stderr)
+        return EXIT_INTERNAL
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,10 @@ the config in force is saved with the run. Unknown keys and bad values are error
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
+import math
+import os
 import types
 import typing
 from dataclasses import dataclass, field
@@ -15,7 +18,7 @@ from pathlib import Path
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 from pbss_engine.errors import ConfigError
-from pbss_engine.mesh import DecompositionConfig
+from pbss_engine.mesh import BODIES_POLICIES, BodiesPolicy, DecompositionConfig
 from pbss_engine.metric import MetricConfig
 from pbss_engine.sampling import SamplerConfig
 from pbss_engine.scene import PhysicsConfig
@@ -31,12 +34,14 @@ class RunConfig:
     gripper: str = "franka_hand"
     scale: float | None = None
     fit_to_gripper: bool = False  # EGAD-style: largest extent to the opening, smallest ≤ 0.8×
+    bodies: BodiesPolicy = "refuse"  # a mesh of several disconnected bodies: refuse, largest, merge
     mode: RunMode = "hmt"
     backend: Backend = "threads"
     workers: int = 0  # 0 = every core
     seed: int = 0
     out: str = ""
     max_candidates: int = 0  # 0 = all; otherwise a seeded random subset of this size
+    chunk_size: int = 64  # candidates per resumable part (and per `pbss batch` work unit)
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
@@ -44,13 +49,31 @@ class RunConfig:
     metric: MetricConfig = field(default_factory=MetricConfig)
 
     def __post_init__(self) -> None:
-        if self.workers < 0:
-            raise ConfigError(f"workers must be ≥ 0 (0 = every core), got {self.workers}")
-        if self.max_candidates < 0:
-            raise ConfigError(f"max_candidates must be ≥ 0 (0 = all), got {self.max_candidates}")
+        _check_run(self)
 
     def to_json(self) -> dict[str, Any]:
         return to_jsonable(self)  # type: ignore[no-any-return]
+
+
+def _check_run(c: RunConfig) -> None:
+    if c.workers < 0:
+        raise ConfigError(f"workers must be ≥ 0 (0 = every core), got {c.workers}")
+    if c.chunk_size < 1:
+        raise ConfigError(f"chunk_size must be ≥ 1 (candidates per resumable part), got {c.chunk_size}")
+    if c.max_candidates < 0:
+        raise ConfigError(f"max_candidates must be ≥ 0 (0 = all), got {c.max_candidates}")
+    if not 0 <= c.seed < 2**63:
+        raise ConfigError(f"seed must be an integer in [0, 2^63), got {c.seed}")
+    if c.scale is not None and not (c.scale > 0 and math.isfinite(c.scale)):
+        raise ConfigError(f"scale must be a positive number (file units to metres, e.g. 0.001 for mm), got {c.scale}")
+    if c.bodies not in BODIES_POLICIES:
+        raise ConfigError(f"bodies must be one of {', '.join(BODIES_POLICIES)}, got {c.bodies!r}")
+    if c.mode not in get_args(RunMode):
+        raise ConfigError(f"mode must be one of {', '.join(get_args(RunMode))}, got {c.mode!r}")
+    if c.backend not in get_args(Backend):
+        raise ConfigError(f"backend must be one of {', '.join(get_args(Backend))}, got {c.backend!r}")
+    if not c.gripper:
+        raise ConfigError("gripper must not be empty: give a name (see `pbss grippers`), an MJCF path or menagerie:<robot>")
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -107,7 +130,13 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where} must be a number, got {value!r}")
-        return float(value)
+        try:
+            number = float(value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            raise ConfigError(f"{where} must be a finite number, got {value!r}")
+        return number
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a string, got {value!r}")
@@ -115,15 +144,31 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
     return value
 
 
+def _unknown_key(path: str, key: str, names: list[str]) -> ConfigError:
+    near = difflib.get_close_matches(key, names, n=1, cutoff=0.6)
+    if near:
+        return ConfigError(f"unknown config key '{path}': did you mean '{near[0]}'?")
+    return ConfigError(f"unknown config key '{path}': valid keys here are {', '.join(names)}")
+
+
+def _prefixed(where: str, message: str) -> str:
+    """``message`` about section ``where``, which it names unless it already does."""
+    if not where or message.startswith((where + ".", where + ":", where + " ")):
+        return message
+    return f"{where}: {message}"
+
+
 def from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any:
     """Build dataclass ``cls`` from a JSON dict; unknown keys and bad values raise ConfigError."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or 'the config'} must be an object with keys, got {data!r:.80}")
     hints = get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
-        path = f"{where}.{key}" if where else key
+        path = f"{where}.{key}" if where else str(key)
         if key not in names:
-            raise ConfigError(f"unknown config key '{path}': valid keys here are {', '.join(names)}")
+            raise _unknown_key(path, str(key), names)
         if cls is TrialConfig and key == "gravity" and isinstance(value, str):
             if value not in GRAVITY_SETS:
                 raise ConfigError(f"{path} must be a list of directions or one of {', '.join(GRAVITY_SETS)}, got '{value}'")
@@ -133,31 +178,69 @@ def from_dict(cls: type, data: dict[str, Any], where: str = "") -> Any:
     try:
         return cls(**kwargs)
     except ConfigError as e:
-        raise ConfigError(f"{where + ': ' if where else ''}{e}") from None
+        raise ConfigError(_prefixed(where, str(e))) from None
     except TypeError as e:
         raise ConfigError(f"{where or 'config'}: {e}") from None
 
 
+# keys of a config file that name files: relative ones are relative to the config file's folder
+_PATH_KEYS = ("object", "gripper")
+
+
+def _resolve_paths(data: dict[str, Any], folder: Path) -> None:
+    from pbss_engine.gripper import is_mjcf_path
+
+    for key in _PATH_KEYS:
+        value = data.get(key)
+        if not isinstance(value, str) or not value or Path(value).is_absolute():
+            continue
+        if key == "gripper" and not is_mjcf_path(value):
+            continue  # a registry or menagerie name
+        data[key] = os.path.normpath(folder / value)
+
+
+def _read_json(p: Path) -> dict[str, Any]:
+    if not p.exists():
+        raise ConfigError(f"config file '{p}' does not exist: give the path to a JSON config")
+    if not p.is_file():
+        raise ConfigError(f"config file '{p}' is not a file: give the path to a JSON config")
+    try:
+        data = json.loads(p.read_bytes().decode("utf-8"))
+    except OSError as e:
+        raise ConfigError(f"cannot read config file '{p}' ({e.strerror or e}): check its permissions") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file '{p}' is not UTF-8 text: save it as a JSON file") from None
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"config file '{p}' is not valid JSON: {e.msg} at line {e.lineno}, column {e.colno}") from None
+    except RecursionError:
+        raise ConfigError(f"config file '{p}' nests too deeply: a PBSS config has two levels") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file '{p}' must hold a JSON object ({{...}}), got {type(data).__name__}")
+    return data
+
+
 def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None) -> RunConfig:
-    """Config file (JSON) if given, then dotted-key overrides (``{"sampler.num_samples": 100}``)."""
+    """Config file (JSON) if given, then dotted-key overrides (``{"sampler.num_samples": 100}``).
+
+    Relative ``object`` and gripper MJCF paths inside the file are relative to the file's
+    folder; overrides (the command line's flags) are taken as they are.
+    """
     data: dict[str, Any] = {}
     if path is not None:
         p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"config file '{p}' does not exist")
-        try:
-            data = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise ConfigError(f"config file '{p}' is not valid JSON: {e.msg} at line {e.lineno}") from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"config file '{p}' must hold a JSON object")
+        data = _read_json(p)
+        _resolve_paths(data, p.parent)
     for dotted, value in (overrides or {}).items():
         if value is None:
             continue
         node = data
         *parents, leaf = dotted.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
+        for i, part in enumerate(parents):
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                section = ".".join(parents[: i + 1])
+                raise ConfigError(f"{section} must be an object with keys (it holds {dotted}), got {child!r:.80}")
+            node = child
         node[leaf] = value
     return typing.cast(RunConfig, from_dict(RunConfig, data))
 

@@ -10,12 +10,12 @@ from pbss_engine.mesh import atomic_write_bytes
 
 
 def demo_mesh() -> trimesh.Trimesh:
-    """A 56 mm mug in metres: a tube wall (5 mm), a closed bottom, and a flat handle."""
+    """A 56 mm mug in metres: a tube wall (5 mm), a closed bottom, and a flat handle on the wall."""
     wall = trimesh.creation.annulus(r_min=0.023, r_max=0.028, height=0.07, sections=48)
     bottom = trimesh.creation.cylinder(radius=0.028, height=0.006, sections=48)
     bottom.apply_translation([0.0, 0.0, -0.032])
     handle = trimesh.creation.box((0.006, 0.012, 0.045))
-    handle.apply_translation([0.034, 0.0, 0.0])
+    handle.apply_translation([0.0305, 0.0, 0.0])  # into the wall: one body, not a floating handle
     return trimesh.boolean.union([wall, bottom, handle], engine="manifold")
 
 

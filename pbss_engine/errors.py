@@ -27,11 +27,19 @@ class ConfigError(InputError):
     """A configuration key or value is unknown or out of range."""
 
 
+class CacheError(PbssError):
+    """A cached or saved file failed its integrity check (truncated, changed or missing)."""
+
+
 class MissingDependencyError(PbssError):
     """An optional package needed by the requested feature is not installed."""
 
-    def __init__(self, package: str, feature: str) -> None:
+    def __init__(self, package: str, feature: str, extra: str = "viz") -> None:
         super().__init__(
             f"{feature} needs the Python package '{package}': "
-            f"install it with  pip install '{package}'  (or  pip install -e '.[viz]')"
+            f"install it with  pip install '{package}'  (or  pip install -e '.[{extra}]')"
         )
+        self.package, self.feature, self.extra = package, feature, extra
+
+    def __reduce__(self) -> tuple[type, tuple[str, str, str]]:  # crosses process boundaries intact
+        return type(self), (self.package, self.feature, self.extra)

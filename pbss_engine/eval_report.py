@@ -102,7 +102,7 @@ def write_plots(out: Path, evals: Sequence[ObjectEval], data: dict[str, Any]) ->
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError:
-        raise MissingDependencyError("matplotlib", "pbss eval's plots (or pass --no-plots)") from None
+        raise MissingDependencyError("matplotlib", "pbss eval's plots (or pass --no-plots)", "viz") from None
 
     names = [e.name for e in evals]
     files = []

@@ -155,7 +155,7 @@ def evaluate_run(
     cfg: RunConfig = from_dict(RunConfig, run["config"])
     gripper = load_gripper(cfg.gripper)
     hand = gripper.geometry
-    obj = load_mesh(run["object"]["path"], scale=float(run["object"]["scale"]))
+    obj = load_mesh(run["object"]["path"], scale=float(run["object"]["scale"]), bodies=cfg.bodies)
     grasps = tuple(read_grasps_xml(f / "grasps.xml").grasps)
 
     pads = pad_box(gripper)

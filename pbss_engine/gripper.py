@@ -96,6 +96,22 @@ def gripper_names() -> list[str]:
     return sorted(BUILTIN)
 
 
+def is_mjcf_path(name: str) -> bool:
+    """Whether a gripper name is an MJCF path (not a registry or ``menagerie:`` name)."""
+    return not name.startswith("menagerie:") and (name.lower().endswith(".xml") or os.sep in name or "/" in name)
+
+
+def _unknown_gripper(name: str) -> GripperError:
+    import difflib
+
+    near = difflib.get_close_matches(name, gripper_names(), n=1, cutoff=0.6)
+    hint = f"did you mean '{near[0]}'? " if near else ""
+    return GripperError(
+        f"unknown gripper '{name}': {hint}choose one of {', '.join(gripper_names())}, "
+        "a path to a gripper MJCF (.xml), or menagerie:<robot> (mujoco-menagerie)"
+    )
+
+
 def load_gripper(name: str, *, finger_actuator: str | None = None) -> Gripper:
     """A gripper by registry name, MJCF path, or ``menagerie:<robot>[/<entry>]``."""
     if name in BUILTIN:
@@ -105,27 +121,50 @@ def load_gripper(name: str, *, finger_actuator: str | None = None) -> Gripper:
         return _measured(name, b.description, str(path), xml, b.force_n)
     if name.startswith("menagerie:"):
         return _from_menagerie(name[len("menagerie:") :], finger_actuator=finger_actuator)
-    if name.endswith(".xml") or os.sep in name:
+    if is_mjcf_path(name):
         path = Path(name)
+        if not path.exists():
+            raise GripperError(f"gripper MJCF '{name}' does not exist: give a path to an MJCF file "
+                               f"or one of {', '.join(gripper_names())}")
         if not path.is_file():
-            raise GripperError(f"gripper MJCF '{name}' does not exist: give a path to an MJCF file")
+            raise GripperError(f"gripper MJCF '{name}' is not a file: give a path to an MJCF (.xml) file")
         return import_mjcf(path, finger_actuator=finger_actuator)
-    raise GripperError(
-        f"unknown gripper '{name}': choose one of {', '.join(gripper_names())}, "
-        "an MJCF path, or menagerie:<robot>"
-    )
+    raise _unknown_gripper(name)
 
 
 def import_mjcf(path: Path, *, finger_actuator: str | None = None, name: str | None = None) -> Gripper:
     """Import a user's parallel-jaw gripper MJCF and standardise it."""
+    _check_readable(path)
     try:
         spec = mujoco.MjSpec.from_file(str(path))
         spec.compile()
     except Exception as e:  # mujoco raises ValueError with its own message
-        raise GripperError(f"cannot load gripper MJCF '{path}': {str(e).splitlines()[0]}") from None
-    xml = standardise_mjcf(spec, finger_actuator=finger_actuator)
-    force = _actuator_force_estimate(mujoco.MjSpec.from_string(xml))
-    return _measured(name or Path(path).stem, f"imported from {path}", str(path), xml, force)
+        raise GripperError(f"cannot load gripper MJCF '{path}': {_one_line(e)}: fix the file") from None
+    try:
+        xml = standardise_mjcf(spec, finger_actuator=finger_actuator)
+        force = _actuator_force_estimate(mujoco.MjSpec.from_string(xml))
+        return _measured(name or Path(path).stem, f"imported from {path}", str(path), xml, force)
+    except GripperError as e:
+        raise GripperError(f"gripper MJCF '{path}': {e}") from None
+    except Exception as e:  # a model MuJoCo compiles but that is no usable parallel-jaw gripper
+        raise GripperError(
+            f"cannot standardise gripper MJCF '{path}' ({type(e).__name__}: {_one_line(e)}): it must be a "
+            "parallel-jaw gripper whose finger actuator moves two fingers' collision geoms towards each other"
+        ) from None
+
+
+def _one_line(e: BaseException) -> str:
+    """An exception's message on one line (MuJoCo puts the XML line number on a second one)."""
+    text = " ".join(ln.strip() for ln in str(e).splitlines() if ln.strip())
+    return text[:400] if text else type(e).__name__
+
+
+def _check_readable(path: Path) -> None:
+    try:
+        with open(path, "rb") as f:
+            f.read(1)
+    except OSError as e:
+        raise GripperError(f"cannot read gripper MJCF '{path}' ({e.strerror or e}): check its permissions") from None
 
 
 def _from_menagerie(ref: str, *, finger_actuator: str | None) -> Gripper:
@@ -298,7 +337,10 @@ def _check_standard(spec: mujoco.MjSpec, source: str) -> None:
         if not ok
     ]
     if missing:
-        raise GripperError(f"gripper '{source}' is not standardised: missing {', '.join(missing)}")
+        raise GripperError(
+            f"gripper '{source}' is not standardised: missing {', '.join(missing)}; add them as in "
+            "grippers/franka_hand.xml, or give the raw MJCF's path so that PBSS standardises it"
+        )
 
 
 def _actuator_force_estimate(spec: mujoco.MjSpec) -> float:
@@ -316,9 +358,14 @@ def _actuator_force_estimate(spec: mujoco.MjSpec) -> float:
 
 def _pick_actuator(model: mujoco.MjModel, requested: str | None) -> int:
     names = [model.actuator(i).name for i in range(model.nu)]
+    if model.nu == 0:
+        raise GripperError(
+            "the model has no actuator: add one that drives the fingers, e.g. "
+            "<actuator><position name=\"finger_actuator\" joint=\"...\" ctrlrange=\"...\"/></actuator>"
+        )
     if requested is not None:
         if requested not in names:
-            raise GripperError(f"actuator '{requested}' not found: the model has {names}")
+            raise GripperError(f"actuator '{requested}' not found: the model has {', '.join(map(repr, names))}")
         return names.index(requested)
     if model.nu == 1:
         return 0
@@ -326,7 +373,9 @@ def _pick_actuator(model: mujoco.MjModel, requested: str | None) -> int:
     if len(hits) == 1:
         return hits[0]
     raise GripperError(
-        f"cannot tell which actuator drives the fingers among {names}: pass --finger-actuator NAME"
+        f"cannot tell which of its actuators ({', '.join(map(repr, names))}) drives the fingers: "
+        "name the finger actuator so that only it contains 'finger' or 'grip' "
+        "(or, from Python, call load_gripper(path, finger_actuator=NAME))"
     )
 
 
@@ -358,7 +407,10 @@ def standardise_mjcf(spec: mujoco.MjSpec, *, finger_actuator: str | None = None)
     disp = d_hi.geom_xpos[coll] - d_lo.geom_xpos[coll]
     moving = np.linalg.norm(disp, axis=1) > 1e-3
     if moving.sum() < 2:
-        raise GripperError("the finger actuator does not move any collision geom: is it the right one?")
+        raise GripperError(
+            f"the finger actuator '{model.actuator(act).name}' moves {int(moving.sum())} collision geoms, "
+            "not two fingers: give the fingers collision geoms (contype/conaffinity) and check the actuator's joint"
+        )
     mv = np.array(coll)[moving]
     _, v = np.linalg.eigh(disp[moving].T @ disp[moving])
     axis = v[:, -1]

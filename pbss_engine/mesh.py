@@ -10,21 +10,34 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 import trimesh
 
+from pbss_engine.cache import atomic_write_bytes, key_lock, manifest_bytes, npz_bytes, read_manifest, verify
 from pbss_engine.errors import ConfigError, MeshError
 
 log = logging.getLogger(__name__)
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb")
 MM_THRESHOLD = 2.0  # a largest extent above this many units cannot be metres for a graspable object
+MIN_EXTENT = 0.001  # m: a graspable object's largest extent lies in [MIN_EXTENT, MAX_EXTENT]
+MAX_EXTENT = 2.0  # m
+FLAT_RATIO = 1e-5  # thinner than this × its largest extent along every direction: no volume
+DEBRIS_FRACTION = 0.01  # disconnected pieces with less surface than this × the largest body's are debris
+UNIT_SCALES: tuple[tuple[str, float], ...] = (
+    ("metres", 1.0), ("centimetres", 0.01), ("millimetres", 0.001), ("inches", 0.0254),
+)
+
+# What to do with a mesh file of several disconnected bodies (debris is never counted):
+# refuse it, keep the largest body, or keep them all as one rigid object.
+BodiesPolicy = Literal["refuse", "largest", "merge"]
+BODIES_POLICIES: tuple[str, ...] = get_args(BodiesPolicy)
 
 
 @dataclass(frozen=True)
@@ -78,6 +91,21 @@ def _check_mesh_path(path: Path) -> None:
             f"object '{path}' is not a mesh file ({path.suffix or 'no suffix'}): "
             f"use one of {', '.join(MESH_SUFFIXES)}"
         )
+    try:
+        with open(path, "rb") as f:
+            f.read(1)
+    except OSError as e:
+        raise MeshError(f"cannot read object file '{path}' ({e.strerror or e}): check its permissions") from None
+
+
+def _check_bodies_policy(bodies: str) -> None:
+    if bodies not in BODIES_POLICIES:
+        raise ConfigError(f"bodies must be one of {', '.join(BODIES_POLICIES)}, got {bodies!r}")
+
+
+def _check_scale(scale: float | None) -> None:
+    if scale is not None and not (scale > 0.0 and np.isfinite(scale)):
+        raise ConfigError(f"--scale must be a positive number (file units to metres, e.g. 0.001 for mm), got {scale}")
 
 
 def file_digest(path: Path) -> str:
@@ -88,42 +116,167 @@ def file_digest(path: Path) -> str:
     return h.hexdigest()
 
 
+def _read_mesh(p: Path) -> trimesh.Trimesh:
+    """The file's triangles as trimesh reads them, unprocessed (NaN vertices still in)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            loaded = trimesh.load(p, force="mesh", process=False)
+    except Exception as e:  # trimesh's parsers raise anything from ValueError to IndexError
+        msg = str(e).splitlines()[0][:200] if str(e) else ""
+        raise MeshError(
+            f"cannot read '{p}' as a mesh ({type(e).__name__}{': ' + msg if msg else ''}): "
+            "is it a valid OBJ/STL? re-export it from your CAD tool"
+        ) from None
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        what = "is empty" if p.stat().st_size == 0 else f"is not a mesh or not a {p.suffix.lstrip('.').upper()} file"
+        raise MeshError(f"'{p}' holds no triangles (the file {what}): export the object as a non-empty OBJ or STL")
+    return loaded
+
+
+def _check_finite(mesh: trimesh.Trimesh, p: Path) -> None:
+    v = np.asarray(mesh.vertices)
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        raise MeshError(
+            f"'{p}' has {int(bad.sum())} vertices with NaN or infinite coordinates "
+            f"(first: vertex {int(np.argmax(bad)) + 1}): repair or re-export the mesh"
+        )
+    if np.abs(v).max(initial=0.0) > 1e12:
+        raise MeshError(f"'{p}' has coordinates as large as {np.abs(v).max():.3g}: repair or re-export the mesh")
+
+
+def _check_not_degenerate(mesh: trimesh.Trimesh, p: Path) -> None:
+    """Refuse meshes without volume: no triangles, one point, a line or a plane."""
+    if len(mesh.faces) == 0:
+        raise MeshError(f"'{p}' holds no triangles: export the object as a non-empty OBJ or STL")
+    pts = np.asarray(mesh.vertices)[np.unique(mesh.faces)]
+    ext = float(np.ptp(pts, axis=0).max())
+    if not ext > 0.0:
+        raise MeshError(f"'{p}' is degenerate: all its vertices are one point; check the export")
+    centred = pts - pts.mean(axis=0)
+    _, axes = np.linalg.eigh(centred.T @ centred)
+    spans = np.sort(np.ptp(centred @ axes, axis=0))[::-1]  # extents along the principal axes, largest first
+    if spans[1] <= FLAT_RATIO * ext:
+        raise MeshError(f"'{p}' is degenerate: all its vertices lie on one line, so it has no volume; "
+                        "export the object as a closed solid")
+    if spans[2] <= FLAT_RATIO * ext or not float(mesh.area) > 0.0:
+        raise MeshError(
+            f"'{p}' is flat: all its vertices lie in one plane (thickness {spans[2]:.3g} of a {ext:.4g} extent), "
+            "so it has no volume to simulate; export the object as a closed solid"
+        )
+
+
+def _select_bodies(mesh: trimesh.Trimesh, bodies: str, p: Path, notes: list[str]) -> tuple[trimesh.Trimesh, str]:
+    """Apply the ``bodies`` policy; returns the mesh to use and a tag ("" when the file is used whole).
+
+    Bodies are the connected pieces of the surface (vertices merged by position, so texture seams
+    do not split it); pieces with < DEBRIS_FRACTION of the largest body's area are debris: they
+    are never counted, and kept with the mesh unless only the largest body is kept.
+    """
+    geo = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=True)
+    parts = geo.split(only_watertight=False)
+    if len(parts) <= 1:
+        return mesh, ""
+    areas = np.array([float(c.area) for c in parts])
+    order = np.argsort(-areas, kind="stable")
+    parts = [parts[i] for i in order]
+    areas = areas[order]
+    if not areas[0] > 0.0:
+        return mesh, ""
+    significant = areas >= DEBRIS_FRACTION * areas[0]
+    n_bodies, n_debris = int(significant.sum()), int((~significant).sum())
+    if n_bodies > 1 and bodies == "refuse":
+        second = 100.0 * areas[1] / areas[0]
+        raise MeshError(
+            f"'{p}' holds {n_bodies} disconnected bodies (the second has {second:.3g} % of the largest's surface) "
+            "but PBSS simulates one rigid object: pass --bodies largest (keep the largest) or --bodies merge "
+            "(all as one rigid object), or set \"bodies\" in the config"
+        )
+    if n_debris:
+        notes.append(
+            f"{p.name}: {n_debris} tiny disconnected piece(s) (< {DEBRIS_FRACTION:.0%} of the largest body's "
+            f"surface) {'dropped' if bodies == 'largest' else 'ignored'}"
+        )
+    if bodies != "largest":
+        if n_bodies > 1:
+            notes.append(f"{p.name}: {n_bodies} disconnected bodies kept as one rigid object (bodies = merge)")
+        return mesh, ""
+    if n_bodies > 1:
+        notes.append(f"{p.name}: kept the largest of {n_bodies} disconnected bodies (bodies = largest)")
+    return parts[0], f"bodies=largest:{len(parts)}"
+
+
+def _units(ext: float, scale: float | None) -> tuple[float, str]:
+    if scale is not None:
+        return float(scale), f"--scale {scale:g}"
+    if ext > MM_THRESHOLD:
+        return 0.001, f"largest extent {ext:.4g} units > {MM_THRESHOLD}: read as millimetres"
+    return 1.0, f"largest extent {ext:.4g} units: read as metres"
+
+
+def _size_text(metres: float) -> str:
+    if metres >= 1.0:
+        return f"{metres:.4g} m"
+    if metres >= 0.001:
+        return f"{metres * 1000:.4g} mm"
+    return f"{metres * 1e6:.4g} µm"
+
+
+def _check_plausible_size(p: Path, ext: float, factor: float, scale: float | None) -> None:
+    """A largest extent outside [MIN_EXTENT, MAX_EXTENT] means the units are wrong."""
+    size = ext * factor
+    if MIN_EXTENT <= size <= MAX_EXTENT:
+        return
+    fits = [(name, s) for name, s in UNIT_SCALES if MIN_EXTENT <= ext * s <= MAX_EXTENT and s != factor]
+    fits.sort(key=lambda ns: abs(np.log(ext * ns[1] / 0.1)))  # closest to a 10 cm object first
+    if fits:
+        name, s = fits[0]
+        hint = f"if the file is in {name} pass --scale {s:g}"
+    else:
+        hint = f"pass --scale with its unit in metres (e.g. --scale {0.1 / ext:.3g} makes it 10 cm)"
+    how = f"with --scale {scale:g}" if scale is not None else ("read as millimetres" if factor == 0.001 else "read as metres")
+    raise MeshError(
+        f"'{p}' would be {_size_text(size)} across {how} (largest extent {ext:.4g} units), outside the "
+        f"{_size_text(MIN_EXTENT)} to {_size_text(MAX_EXTENT)} of a graspable object: {hint}, "
+        "or pass --fit to size it to the gripper"
+    )
+
+
 def load_mesh(
     path: str | os.PathLike[str],
     *,
     scale: float | None = None,
     fit_opening: float | None = None,
+    bodies: BodiesPolicy = "refuse",
 ) -> ObjectMesh:
     """Load a mesh, in metres, in its file's own frame.
 
     scale: file units → metres; wins over inference. Without it, a largest extent above 2 units
-    means millimetres (×0.001), otherwise metres.
+    means millimetres (×0.001), otherwise metres. Either way the object must measure 1 mm to 2 m.
     fit_opening: EGAD-style fit to a gripper [m]: after units, rescale so the largest extent
     equals the opening, then shrink if needed so the smallest extent is ≤ 0.8 × opening.
+    bodies: a file of several disconnected bodies is refused, reduced to its largest body, or
+    kept whole as one rigid object ("refuse", "largest", "merge"); tiny debris never counts.
+
+    Unusable files raise MeshError (ConfigError for a bad ``scale``/``bodies``); warnings are
+    logged only once the mesh has passed every check.
     """
     p = Path(path)
     _check_mesh_path(p)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            loaded = trimesh.load(p, force="mesh", process=True)
-    except Exception as e:
-        raise MeshError(f"cannot read '{p}' as a mesh ({type(e).__name__}: {e}): is it a valid OBJ/STL?") from None
-    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0 or len(loaded.vertices) < 4:
-        raise MeshError(f"'{p}' holds no triangles: export the object as a non-empty OBJ or STL")
-    mesh = loaded
+    _check_bodies_policy(bodies)
+    _check_scale(scale)
+    raw = _read_mesh(p)
+    _check_finite(raw, p)
+    raw.process()
+    _check_not_degenerate(raw, p)
+    notes: list[str] = []
+    mesh, body_tag = _select_bodies(raw, bodies, p, notes)
     ext = float(mesh.extents.max())
-    if not np.isfinite(ext) or ext <= 0.0:
-        raise MeshError(f"'{p}' is degenerate (zero size): check the export")
-    if scale is not None:
-        if not (scale > 0.0 and np.isfinite(scale)):
-            raise ConfigError(f"--scale must be a positive number, got {scale}")
-        factor, reason = float(scale), f"--scale {scale}"
-    elif ext > MM_THRESHOLD:
-        factor, reason = 0.001, f"largest extent {ext:.4g} units > {MM_THRESHOLD}: read as millimetres"
+    factor, reason = _units(ext, scale)
+    if fit_opening is None:
+        _check_plausible_size(p, ext, factor, scale)
     else:
-        factor, reason = 1.0, f"largest extent {ext:.4g} units: read as metres"
-    if fit_opening is not None:
         e_m = np.sort(mesh.extents * factor)
         s = fit_opening / e_m[-1]
         if e_m[0] * s > 0.8 * fit_opening:
@@ -134,17 +287,62 @@ def load_mesh(
     mesh.apply_scale(factor)
     _repair(mesh)
     if not mesh.is_watertight:
-        log.warning(
-            "%s is not watertight: its volume and inertia come from its convex hull", p.name
-        )
+        notes.append(f"{p.name} is not watertight: its volume and inertia come from its convex hull")
+    for note in notes:
+        log.warning("%s", note)
+    digest = file_digest(p)
+    if body_tag:  # not the whole file: caches keyed by the digest must not mix the two
+        digest = hashlib.sha256(f"{digest}|{body_tag}".encode()).hexdigest()
     return ObjectMesh(
         path=str(p.resolve()),
         mesh=mesh,
         scale=factor,
         scale_reason=reason,
-        digest=file_digest(p),
+        digest=digest,
         watertight=bool(mesh.is_watertight),
     )
+
+
+def min_width(mesh: trimesh.Trimesh) -> float:
+    """The narrowest width of the mesh's convex hull over directions [mesh units].
+
+    Exact where the narrowest width lies across a hull face (face–vertex); edge–edge widths are
+    checked too for hulls of up to 300 edges. Never more than the smallest axis-aligned extent.
+    """
+    best = float(np.min(mesh.extents))
+    try:
+        hull = mesh.convex_hull
+    except Exception:  # qhull refuses degenerate point sets: keep the extent bound
+        return best
+    v = np.asarray(hull.vertices, float)
+    dirs = [np.asarray(hull.face_normals, float)]
+    edges = np.asarray(hull.edges_unique)
+    if 0 < len(edges) <= 300:
+        e = v[edges[:, 1]] - v[edges[:, 0]]
+        i, j = np.triu_indices(len(e), k=1)
+        c = np.cross(e[i], e[j])
+        n = np.linalg.norm(c, axis=1)
+        ok = n > 1e-12 * max(1.0, float(np.abs(v).max())) ** 2
+        dirs.append(c[ok] / n[ok, None])
+    d = np.concatenate(dirs)
+    for start in range(0, len(d), 512):
+        proj = v @ d[start : start + 512].T
+        best = min(best, float(np.ptp(proj, axis=0).min()))
+    return best
+
+
+def check_fits_gripper(obj: ObjectMesh, opening: float, *, gripper: str = "the gripper") -> ObjectMesh:
+    """``obj`` itself, or MeshError when it is wider than the opening [m] in every direction."""
+    if float(np.min(obj.extents)) <= opening:
+        return obj  # fits across its thinnest axis: nothing to measure
+    width = min_width(obj.mesh)
+    if width > opening:
+        raise MeshError(
+            f"'{Path(obj.path).name}' is too large for {gripper}: it is at least {width * 1000:.1f} mm wide in "
+            f"every direction but the gripper opens {opening * 1000:.1f} mm: pass --fit to scale it to the "
+            "gripper, check --scale, or choose a gripper with a wider opening"
+        )
+    return obj
 
 
 def _repair(mesh: trimesh.Trimesh) -> None:
@@ -204,6 +402,10 @@ class DecompositionConfig:
             raise ConfigError(f"decomposition.max_convex_hull must lie in [1, 1000], got {self.max_convex_hull}")
         if self.preprocess_mode not in ("auto", "on", "off"):
             raise ConfigError(f"decomposition.preprocess_mode must be auto, on or off, got '{self.preprocess_mode}'")
+        for name, low in (("resolution", 1), ("mcts_nodes", 1), ("mcts_iterations", 1), ("mcts_max_depth", 1),
+                          ("max_ch_vertex", 4), ("seed", 0)):
+            if getattr(self, name) < low:
+                raise ConfigError(f"decomposition.{name} must be ≥ {low}, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -211,7 +413,8 @@ class Decomposition:
     hulls: list[tuple[np.ndarray, np.ndarray]] = field(repr=False)  # (vertices (n,3) m, faces (k,3))
     cache_file: str = ""
     cached: bool = False
-    seconds: float = 0.0
+    seconds: float = 0.0  # this call's time: CoACD, or reading the cache
+    coacd_seconds: float = 0.0  # what CoACD took when the entry was built (0: unknown)
 
     @property
     def volume(self) -> float:
@@ -231,33 +434,80 @@ def decomposition_key(obj: ObjectMesh, cfg: DecompositionConfig) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write a file so that readers see the old or the new content, never half of it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+def _read_hulls(file: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Every hull of a cached ``.npz``; ``ValueError`` when any array is unreadable or malformed."""
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with np.load(file, allow_pickle=False) as z:
+            n = int(z["count"])
+            hulls = [(np.asarray(z[f"v{i}"], float), np.asarray(z[f"f{i}"])) for i in range(n)]
+    except Exception as e:  # zip CRC, truncation, missing member: all mean "not this file"
+        raise ValueError(f"unreadable ({type(e).__name__}: {e})") from None
+    for v, f in hulls:
+        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or not np.isfinite(v).all():
+            raise ValueError("malformed hull arrays")
+    if not hulls:
+        raise ValueError("no hulls")
+    return hulls
+
+
+def _cached_hulls(file: Path, manifest: Path) -> tuple[list[tuple[np.ndarray, np.ndarray]] | None, float]:
+    """The hulls of a valid cache entry and the CoACD seconds it took, or (None, 0) to rebuild.
+
+    A corrupt entry is reported (warning) and rebuilt; an entry from before manifests is adopted
+    when every array reads back (see :mod:`pbss_engine.cache`).
+    """
+    if manifest.exists():
+        reason = verify(manifest, file.parent)
+        if not reason:
+            try:
+                seconds = float(read_manifest(manifest).get("coacd_seconds", 0.0))  # type: ignore[arg-type]
+                return _read_hulls(file), seconds
+            except ValueError as e:
+                reason = f"{file.name} {e}"
+        log.warning("hull cache entry %s is corrupt (%s): rebuilding it", file, reason)
+        return None, 0.0
+    if not file.exists():
+        return None, 0.0
+    try:
+        hulls = _read_hulls(file)
+    except ValueError as e:
+        log.warning("hull cache entry %s (no manifest) is corrupt (%s): rebuilding it", file, e)
+        return None, 0.0
+    log.info("adopting hull cache entry %s written before manifests", file)
+    atomic_write_bytes(manifest, manifest_bytes({file.name: file.read_bytes()}))
+    return hulls, 0.0
 
 
 def decompose(obj: ObjectMesh, cfg: DecompositionConfig, *, cache_dir: Path | None = None) -> Decomposition:
-    """Convex decomposition with CoACD, cached by mesh content, scale and parameters."""
+    """Convex decomposition with CoACD, cached by mesh content, scale and parameters.
+
+    The entry is checksummed and built under a per-key lock (:mod:`pbss_engine.cache`): a corrupt
+    entry is rebuilt, and a second process asking for the same entry waits and reuses it.
+    """
     cache = (cache_dir or default_cache_dir()) / "hulls"
     key = decomposition_key(obj, cfg)
     file = cache / f"{key}.npz"
-    if file.exists():
+    manifest = cache / f"{key}.manifest.json"
+    with key_lock(cache / f"{key}.lock"):
         t0 = time.perf_counter()
-        with np.load(file) as z:
-            n = int(z["count"])
-            hulls = [(z[f"v{i}"], z[f"f{i}"]) for i in range(n)]
-        return Decomposition(hulls, str(file), True, time.perf_counter() - t0)
+        cached, coacd_seconds = _cached_hulls(file, manifest)
+        if cached is not None:
+            return Decomposition(cached, str(file), True, time.perf_counter() - t0, coacd_seconds)
+        hulls = _run_coacd(obj, cfg)
+        seconds = time.perf_counter() - t0
+        arrays: dict[str, np.ndarray] = {"count": np.array(len(hulls))}
+        for i, (v, f) in enumerate(hulls):
+            arrays[f"v{i}"] = v
+            arrays[f"f{i}"] = f
+        data = npz_bytes(arrays)
+        atomic_write_bytes(file, data)
+        atomic_write_bytes(manifest, manifest_bytes({file.name: data}, coacd_seconds=seconds))  # last
+        return Decomposition(hulls, str(file), False, seconds, seconds)
+
+
+def _run_coacd(obj: ObjectMesh, cfg: DecompositionConfig) -> list[tuple[np.ndarray, np.ndarray]]:
     import coacd
 
-    t0 = time.perf_counter()
     coacd.set_log_level("error")
     cm = coacd.Mesh(np.asarray(obj.mesh.vertices, float), np.asarray(obj.mesh.faces, np.int64))
     parts = coacd.run_coacd(
@@ -276,16 +526,7 @@ def decompose(obj: ObjectMesh, cfg: DecompositionConfig, *, cache_dir: Path | No
     hulls = [(np.asarray(v, float), np.asarray(f, np.int32)) for v, f in parts]
     if not hulls:
         raise MeshError(f"CoACD found no convex parts in '{obj.path}': is the mesh a closed surface?")
-    arrays: dict[str, np.ndarray] = {"count": np.array(len(hulls))}
-    for i, (v, f) in enumerate(hulls):
-        arrays[f"v{i}"] = v
-        arrays[f"f{i}"] = f
-    import io
-
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
-    atomic_write_bytes(file, buf.getvalue())
-    return Decomposition(hulls, str(file), False, time.perf_counter() - t0)
+    return hulls
 
 
 def object_from_trimesh(mesh: trimesh.Trimesh, *, name: str = "generated") -> ObjectMesh:

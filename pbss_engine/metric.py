@@ -6,9 +6,14 @@ With poses p_i, q_i recorded every ``record_every`` steps from the release:
     rm = mean_i (1 − (q_i · q_{i−1})²)          Sr = max(0, 1 − rm / rot_th)
     S  = Wt·St + Wr·Sr,  Wt + Wr = 1
 
-Outcomes: ``fall`` (the trial stopped early: score 0), ``good`` (S ≥ threshold), ``discovered``
-(not good, but the second half of the recording scores ≥ ``discovered_threshold``: the object
-settled into a new grasp, its final pose), else ``bad``.
+Outcomes: ``unstable`` (the simulation went bad — NaN, a MuJoCo warning, an exploding contact —
+so the trial says nothing about the grasp: score 0), ``fall`` (the trial stopped early: score 0),
+``good`` (S ≥ threshold), ``discovered`` (not good, but the second half of the recording scores ≥
+``discovered_threshold``: the object settled into a new grasp, its final pose), else ``bad``.
+
+``unstable`` is the worst outcome in the worst-first order: a candidate with any unstable gravity
+direction is summarised as unstable, never kept, and shows up in the counts instead of hiding
+among the falls.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ class Outcome(enum.Enum):
     BAD = "bad"
     GOOD = "good"
     DISCOVERED = "discovered"
+    UNSTABLE = "unstable"
 
     @property
     def kept(self) -> bool:
@@ -34,7 +40,7 @@ class Outcome(enum.Enum):
 
 
 # worst first: the order in which a candidate's gravity directions are summarised
-OUTCOME_RANK = {Outcome.FALL: 0, Outcome.BAD: 1, Outcome.DISCOVERED: 2, Outcome.GOOD: 3}
+OUTCOME_RANK = {Outcome.UNSTABLE: -1, Outcome.FALL: 0, Outcome.BAD: 1, Outcome.DISCOVERED: 2, Outcome.GOOD: 3}
 
 
 @dataclass(frozen=True)
@@ -49,6 +55,9 @@ class MetricConfig:
     discovered_threshold: float = 0.95
 
     def __post_init__(self) -> None:
+        for name in ("pos_th", "rot_th", "w_t", "w_r", "threshold", "discovered_threshold"):
+            if not np.isfinite(getattr(self, name)):
+                raise ConfigError(f"metric.{name} must be a finite number, got {getattr(self, name)}")
         if not self.pos_th > 0:
             raise ConfigError(f"metric.pos_th must be positive, got {self.pos_th}")
         if not self.rot_th > 0:
@@ -91,9 +100,14 @@ def combine(tm: float, rm: float, cfg: MetricConfig) -> tuple[float, float, floa
     return cfg.w_t * st + cfg.w_r * sr, st, sr
 
 
-def score_poses(poses: np.ndarray, fell: bool, cfg: MetricConfig) -> Score:
-    """Score one trial's recorded poses (n, 7) under the thresholds in ``cfg``."""
+def score_poses(poses: np.ndarray, fell: bool, cfg: MetricConfig, *, unstable: bool = False) -> Score:
+    """Score one trial's recorded poses (n, 7) under the thresholds in ``cfg``.
+
+    unstable: the simulation went bad (``Trajectory.unstable`` is not empty): outcome unstable.
+    """
     tm, rm = movement(poses)
+    if unstable:
+        return Score(0.0, 0.0, 0.0, tm, rm, 0.0, Outcome.UNSTABLE)
     if fell:
         return Score(0.0, 0.0, 0.0, tm, rm, 0.0, Outcome.FALL)
     s, st, sr = combine(tm, rm, cfg)

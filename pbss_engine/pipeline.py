@@ -28,15 +28,13 @@ from pbss_engine.config import RunConfig, save_config
 from pbss_engine.errors import InputError
 from pbss_engine.export import Grasp, GraspSet, write_grasps_h5, write_grasps_npz, write_grasps_xml
 from pbss_engine.gripper import Gripper, load_gripper
-from pbss_engine.mesh import ObjectMesh, atomic_write_bytes, load_mesh
+from pbss_engine.mesh import ObjectMesh, atomic_write_bytes, check_fits_gripper, load_mesh
 from pbss_engine.metric import MetricConfig, Outcome, Score, score_poses, worst
 from pbss_engine.sampling import Candidate, load_candidates, sample_candidates, save_candidates
 from pbss_engine.scene import Scene, load_scene, prepare_scene
 from pbss_engine.store import load_trajectories, save_trajectories
 from pbss_engine.transforms import Pose
 from pbss_engine.trial import Trajectory, TrialConfig, TrialRunner
-
-BLOCK = 256  # candidates per resumable part
 
 
 class RunObserver(Protocol):
@@ -82,6 +80,7 @@ class CandidateResult:
     scores: tuple[Score, ...]
     worst: int
     final_pose: Pose  # the worst direction's last recorded pose (the new grasp when discovered)
+    unstable: tuple[str, ...] = ()  # per gravity direction, why its simulation went bad ("" if it did not)
 
     @property
     def outcome(self) -> Outcome:
@@ -92,7 +91,11 @@ class CandidateResult:
         return self.scores[self.worst].score
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        """The candidate as ``results.json`` lists it; ``unstable`` keys appear only where a
+        simulation went bad (the worst direction's reason at the top, each direction's in
+        ``per_gravity``)."""
+        reasons = self.unstable or ("",) * len(self.scores)
+        out = {
             "id": self.candidate_id,
             "mode": self.mode,
             "width": self.width,
@@ -111,16 +114,24 @@ class CandidateResult:
                     "rm": s.rm,
                     "second_half": s.second_half,
                     "outcome": s.outcome.value,
+                    **({"unstable": why} if why else {}),
                 }
-                for i, s in enumerate(self.scores)
+                for i, (s, why) in enumerate(zip(self.scores, reasons, strict=True))
             ],
         }
+        if self.outcome is Outcome.UNSTABLE:
+            out["unstable"] = reasons[self.worst]
+        return out
 
 
 def score_candidates(
     candidates: Sequence[Candidate], trajectories: Sequence[Trajectory], metric: MetricConfig
 ) -> list[CandidateResult]:
-    """Pure: re-label every candidate from its saved trajectories under ``metric``."""
+    """Pure: re-label every candidate from its saved trajectories under ``metric``.
+
+    An unstable trial stays unstable under any thresholds; a candidate without any recorded pose
+    (unstable before the release) keeps its candidate pose as ``final_pose``.
+    """
     by_id: dict[str, list[Trajectory]] = {}
     for t in trajectories:
         by_id.setdefault(t.candidate_id, []).append(t)
@@ -129,8 +140,9 @@ def score_candidates(
         trajs = sorted(by_id.get(c.id, []), key=lambda t: t.gravity_id)
         if not trajs:
             continue
-        scores = tuple(score_poses(t.poses, t.fell, metric) for t in trajs)
+        scores = tuple(score_poses(t.poses, t.fell, metric, unstable=bool(t.unstable)) for t in trajs)
         w = worst(list(scores))
+        last = trajs[w].poses
         out.append(
             CandidateResult(
                 candidate_id=c.id,
@@ -139,7 +151,8 @@ def score_candidates(
                 object_in_gripper=c.object_in_gripper,
                 scores=scores,
                 worst=w,
-                final_pose=Pose.from_array7(trajs[w].poses[-1]),
+                final_pose=Pose.from_array7(last[-1]) if len(last) else c.object_in_gripper,
+                unstable=tuple(t.unstable for t in trajs),
             )
         )
     return out
@@ -177,7 +190,7 @@ class RunSummary:
 
 def config_digest(cfg: RunConfig) -> str:
     d = cfg.to_json()
-    for k in ("out", "workers", "mode", "backend"):  # do not change results
+    for k in ("out", "workers", "mode", "backend", "chunk_size"):  # do not change results
         d.pop(k, None)
     d.pop("metric", None)  # scoring is re-done from trajectories
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
@@ -264,7 +277,9 @@ def simulate(
 def prepare_object(cfg: RunConfig, gripper: Gripper) -> ObjectMesh:
     if not cfg.object:
         raise InputError("no object given: pass an OBJ or STL path (or set 'object' in --config)")
-    return load_mesh(cfg.object, scale=cfg.scale, fit_opening=gripper.geometry.max_opening if cfg.fit_to_gripper else None)
+    obj = load_mesh(cfg.object, scale=cfg.scale, bodies=cfg.bodies,
+                    fit_opening=gripper.geometry.max_opening if cfg.fit_to_gripper else None)
+    return check_fits_gripper(obj, gripper.geometry.max_opening, gripper=gripper.name)
 
 
 def run_candidates(cfg: RunConfig, obj: ObjectMesh, gripper: Gripper) -> list[Candidate]:
@@ -361,6 +376,8 @@ class RunFolder:
         """Write the candidates and the scene copy; return the trajectories finished earlier."""
         out = self.out
         (out / "parts").mkdir(parents=True, exist_ok=True)
+        for stale in [*out.glob(".*.tmp"), *(out / "parts").glob(".*.tmp"), *(out / "scene").glob(".*.tmp")]:
+            stale.unlink(missing_ok=True)  # a write cut short by a kill: its file was never replaced
         atomic_write_bytes(out / "parts" / "progress.json", json.dumps({"config_digest": self.digest}).encode())
         save_candidates(out / "candidates.json", list(prep.candidates), object_path=prep.obj["path"],
                         gripper_name=prep.gripper["name"], scale=prep.obj["scale"])
@@ -521,7 +538,7 @@ def run_pipeline(
             counts[r.outcome.value] += 1
             if observer is not None:
                 observer.on_trial(by_id[r.candidate_id], [t for t in trajs if t.candidate_id == r.candidate_id], r)
-        if len(pending) >= BLOCK * ngrav:
+        if len(pending) >= cfg.chunk_size * ngrav:
             flush()
         if progress is not None:
             progress(len(trajectories), total, dict(counts), time.perf_counter() - t_sim)

@@ -109,20 +109,25 @@ class SamplerConfig:
 
 def _check_config(c: SamplerConfig) -> None:
     if c.grasp_mode not in MODE_REQUESTS:
-        raise ConfigError(f"grasp_mode '{c.grasp_mode}' is unknown: choose one of {', '.join(MODE_REQUESTS)}")
+        raise ConfigError(f"sampler.grasp_mode '{c.grasp_mode}' is unknown: choose one of {', '.join(MODE_REQUESTS)}")
     for name in ("num_samples", "num_orientations", "num_finger_placements", "num_points"):
         if int(getattr(c, name)) < 1:
-            raise ConfigError(f"{name} must be ≥ 1, got {getattr(c, name)}")
+            raise ConfigError(f"sampler.{name} must be ≥ 1, got {getattr(c, name)}")
     positive = ("nn_radius", "dedup_pos", "dedup_angle_deg", "antipodal_deg", "contact_cone_deg",
                 "contact_tol")
     for name in positive:
-        if not float(getattr(c, name)) > 0.0:
-            raise ConfigError(f"{name} must be > 0, got {getattr(c, name)}")
+        if not 0.0 < float(getattr(c, name)) < np.inf:
+            raise ConfigError(f"sampler.{name} must be > 0, got {getattr(c, name)}")
     for name in ("voxel", "init_bite", "clearance"):
-        if not float(getattr(c, name)) >= 0.0:
-            raise ConfigError(f"{name} must be ≥ 0, got {getattr(c, name)}")
+        if not 0.0 <= float(getattr(c, name)) < np.inf:
+            raise ConfigError(f"sampler.{name} must be ≥ 0, got {getattr(c, name)}")
+    for name, top in (("antipodal_deg", 90.0), ("contact_cone_deg", 90.0), ("dedup_angle_deg", 180.0)):
+        if float(getattr(c, name)) > top:
+            raise ConfigError(f"sampler.{name} must lie in (0, {top:g}] degrees, got {getattr(c, name)}")
     if c.min_points < 1:
-        raise ConfigError(f"min_points must be ≥ 1, got {c.min_points}")
+        raise ConfigError(f"sampler.min_points must be ≥ 1, got {c.min_points}")
+    if c.seed < 0:
+        raise ConfigError(f"sampler.seed must be ≥ 0, got {c.seed}")
 
 
 @dataclass(frozen=True)

@@ -11,16 +11,19 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import mujoco
 import numpy as np
 import trimesh
 
-from pbss_engine.errors import ConfigError
+from pbss_engine.cache import key_lock, manifest_bytes, replace_folder, temp_folder_beside, verify
+from pbss_engine.errors import CacheError, ConfigError
 from pbss_engine.gripper import FINGER_ACTUATOR, G_REF, LIFT_ACTUATOR, LIFT_JOINT, Gripper
 from pbss_engine.mesh import (
     DEFAULT_MATERIAL,
@@ -39,6 +42,8 @@ OBJECT_BODY = "object"
 ANCHOR_BODY = "object_anchor"
 HOLD_WELD = "object_hold"
 SCENE_VERSION = 1
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -86,6 +91,7 @@ class PhysicsConfig:
             raise ConfigError(f"physics.noslip_iterations must lie in [0, 100], got {self.noslip_iterations}")
         if self.condim not in (1, 3, 4, 6):
             raise ConfigError(f"physics.condim must be 1, 3, 4 or 6, got {self.condim}")
+        _check_contact(self)
 
     @property
     def object_density(self) -> float:
@@ -94,6 +100,28 @@ class PhysicsConfig:
     @property
     def object_friction(self) -> float:
         return self.friction if self.friction is not None else MATERIALS[self.material].friction
+
+
+def _check_contact(c: PhysicsConfig) -> None:
+    """The contact and placement numbers MuJoCo would otherwise take silently or reject late."""
+    if not 0 < c.impratio < np.inf:
+        raise ConfigError(f"physics.impratio must be a positive number (MuJoCo's default is 1), got {c.impratio}")
+    ref = np.asarray(c.solref, float)
+    if len(ref) != 2 or not np.all(np.isfinite(ref)) or not (np.all(ref > 0) or np.all(ref < 0)):
+        raise ConfigError(
+            f"physics.solref must be two positive numbers (timeconst, dampratio) or two negative ones "
+            f"(-stiffness, -damping), got {list(c.solref)}"
+        )
+    imp = np.asarray(c.solimp, float)
+    if len(imp) != 3 or not (0 < imp[0] < 1 and 0 < imp[1] < 1 and 0 < imp[2] < np.inf):
+        raise ConfigError(f"physics.solimp must be (dmin, dmax, width) with dmin, dmax in (0, 1) and width > 0, "
+                          f"got {list(c.solimp)}")
+    if not 0 <= c.torsional_friction < np.inf:
+        raise ConfigError(f"physics.torsional_friction must be ≥ 0, got {c.torsional_friction}")
+    if not 0 < c.gripper_height < 100:
+        raise ConfigError(f"physics.gripper_height must lie in (0, 100) m, got {c.gripper_height}")
+    if c.density is not None and not c.density < np.inf:
+        raise ConfigError(f"physics.density must be a finite number [kg/m³], got {c.density}")
 
 
 @dataclass(frozen=True)
@@ -261,46 +289,91 @@ def prepare_scene(
     decomposition: DecompositionConfig | None = None,
     cache_dir: Path | None = None,
 ) -> Scene:
-    """Decompose (cached), build and compile the scene; the MJCF is cached per pair."""
+    """Decompose (cached), build and compile the scene; the MJCF is cached per pair.
+
+    The cache entry ``scenes/<key>/`` is checksummed, built in a temporary folder and renamed into
+    place under a per-key lock (:mod:`pbss_engine.cache`): a corrupt entry is rebuilt with a warning,
+    and a second process preparing the same scene waits and reuses the first one's.
+    """
     t0 = time.perf_counter()
     physics = physics or PhysicsConfig()
     decomposition = decomposition or DecompositionConfig()
     cache = cache_dir or default_cache_dir()
-    folder = cache / "scenes" / scene_key(obj, decomposition, gripper, physics)
+    root = cache / "scenes"
+    key = scene_key(obj, decomposition, gripper, physics)
+    folder = root / key
+    with key_lock(root / f"{key}.lock"):
+        if folder.exists():
+            reason = verify(folder / "manifest.json")
+            if not reason:
+                try:
+                    return _cached_scene(folder, t0)
+                except (ValueError, KeyError, TypeError) as e:  # a checksummed file that does not load
+                    reason = f"unloadable ({type(e).__name__}: {e})"
+            log.warning("scene cache entry %s is invalid (%s): rebuilding it", folder, reason)
+        dec: Decomposition = decompose(obj, decomposition, cache_dir=cache)
+        tmp = temp_folder_beside(folder)
+        try:
+            model, meta = _build_scene_files(tmp, obj, dec, gripper, physics)
+            replace_folder(tmp, folder)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
     xml_path = folder / "scene.xml"
-    meta_path = folder / "scene.json"
-    if xml_path.exists() and meta_path.exists():
-        model = mujoco.MjModel.from_xml_path(str(xml_path))
-        meta = json.loads(meta_path.read_text())
-        return Scene(model, str(xml_path), True, meta["hulls"], meta["mass_kg"], time.perf_counter() - t0,
-                     meta["decomposition_seconds"], True)
-    dec: Decomposition = decompose(obj, decomposition, cache_dir=cache)
-    folder.mkdir(parents=True, exist_ok=True)
-    visual = folder / "object_visual.stl"
-    atomic_write_bytes(visual, trimesh.exchange.stl.export_stl(obj.mesh))
-    spec = build_scene_spec(obj, dec.hulls, gripper, physics, visual_file=visual.name)
-    spec.modelfiledir = str(folder)
-    spec.compile()
-    atomic_write_bytes(xml_path, spec.to_xml().encode())
-    # every run, first or cached, simulates the model read back from the MJCF: to_xml rounds
-    # numbers, and a first run must not differ from the runs that reuse the cache
-    model = mujoco.MjModel.from_xml_path(str(xml_path))
-    meta = {
-        "hulls": len(dec.hulls),
-        "mass_kg": float(model.body_mass[model.body(OBJECT_BODY).id]),
-        "decomposition_seconds": dec.seconds,
-        "object": obj.path,
-        "gripper": gripper.name,
-        "scale": obj.scale,
-    }
-    atomic_write_bytes(meta_path, json.dumps(meta, indent=2).encode())
     return Scene(model, str(xml_path), False, meta["hulls"], meta["mass_kg"], time.perf_counter() - t0,
                  dec.seconds, dec.cached)
 
 
+def _cached_scene(folder: Path, t0: float) -> Scene:
+    xml_path = folder / "scene.xml"
+    model = mujoco.MjModel.from_xml_path(str(xml_path))
+    meta = json.loads((folder / "scene.json").read_text())
+    return Scene(model, str(xml_path), True, int(meta["hulls"]), float(meta["mass_kg"]), time.perf_counter() - t0,
+                 float(meta["decomposition_seconds"]), True)
+
+
+def _build_scene_files(
+    folder: Path, obj: ObjectMesh, dec: Decomposition, gripper: Gripper, physics: PhysicsConfig
+) -> tuple[mujoco.MjModel, dict[str, Any]]:
+    """Write scene.xml, object_visual.stl, scene.json and (last) manifest.json into ``folder``."""
+    files: dict[str, bytes] = {"object_visual.stl": trimesh.exchange.stl.export_stl(obj.mesh)}
+    atomic_write_bytes(folder / "object_visual.stl", files["object_visual.stl"])
+    spec = build_scene_spec(obj, dec.hulls, gripper, physics, visual_file="object_visual.stl")
+    spec.modelfiledir = str(folder)
+    spec.compile()
+    files["scene.xml"] = spec.to_xml().encode()
+    atomic_write_bytes(folder / "scene.xml", files["scene.xml"])
+    # every run, first or cached, simulates the model read back from the MJCF: to_xml rounds
+    # numbers, and a first run must not differ from the runs that reuse the cache
+    model = mujoco.MjModel.from_xml_path(str(folder / "scene.xml"))
+    meta = {
+        "hulls": len(dec.hulls),
+        "mass_kg": float(model.body_mass[model.body(OBJECT_BODY).id]),
+        "decomposition_seconds": dec.coacd_seconds or dec.seconds,
+        "object": obj.path,
+        "gripper": gripper.name,
+        "scale": obj.scale,
+    }
+    files["scene.json"] = json.dumps(meta, indent=2).encode()
+    atomic_write_bytes(folder / "scene.json", files["scene.json"])
+    atomic_write_bytes(folder / "manifest.json", manifest_bytes(files))
+    return model, meta
+
+
 def load_scene(xml_path: str | Path) -> Scene:
-    """A cached scene from its MJCF (and the ``scene.json`` beside it)."""
+    """A cached scene from its MJCF (and the ``scene.json`` beside it).
+
+    A folder with a ``manifest.json`` (every scene PBSS writes now) is checked against it first:
+    a changed, truncated or missing file raises :class:`~pbss_engine.errors.CacheError`.
+    """
     p = Path(xml_path)
+    manifest = p.with_name("manifest.json")
+    if manifest.exists():
+        reason = verify(manifest)
+        if reason:
+            raise CacheError(
+                f"scene '{p.parent}' is corrupt ({reason}): delete the folder and prepare the scene again "
+                "(`pbss prepare`, or re-run with --force)"
+            )
     model = mujoco.MjModel.from_xml_path(str(p))
     meta_path = p.with_name("scene.json")
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}

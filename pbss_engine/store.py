@@ -1,18 +1,22 @@
-"""Saved trajectories: one compressed ``.npz`` of ragged arrays, written atomically."""
+"""Saved trajectories: one compressed ``.npz`` of ragged arrays, written atomically.
+
+The file's bytes depend only on the trajectories (:func:`pbss_engine.cache.npz_bytes`: no zip
+timestamps), so the same run gives the same file. Format 2 adds ``unstable`` (why a trial's
+simulation went bad, "" for none); format-1 files load with every trial stable.
+"""
 
 from __future__ import annotations
 
-import io
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from pbss_engine.cache import atomic_write_bytes, npz_bytes
 from pbss_engine.errors import InputError
-from pbss_engine.mesh import atomic_write_bytes
 from pbss_engine.trial import Trajectory
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 def _ragged(parts: Sequence[np.ndarray], width: int, dtype: type) -> tuple[np.ndarray, np.ndarray]:
@@ -35,6 +39,7 @@ def save_trajectories(path: Path, trajs: Sequence[Trajectory]) -> None:
         "mode": np.array([t.mode for t in trajs], dtype=str),
         "fell": np.array([t.fell for t in trajs], bool),
         "steps": np.array([t.steps for t in trajs], np.int32),
+        "unstable": np.array([t.unstable for t in trajs], dtype=str),
         "rec_offsets": rec,
         "times": _ragged([t.times for t in trajs], 0, np.float64)[0],
         "poses": poses,
@@ -44,9 +49,7 @@ def save_trajectories(path: Path, trajs: Sequence[Trajectory]) -> None:
         "qpos": qpos,
         "qpos_times": _ragged([t.qpos_times for t in trajs], 0, np.float64)[0],
     }
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
-    atomic_write_bytes(Path(path), buf.getvalue())
+    atomic_write_bytes(Path(path), npz_bytes(arrays))
 
 
 def load_trajectories(path: Path, *, with_qpos: bool = True) -> list[Trajectory]:
@@ -56,6 +59,7 @@ def load_trajectories(path: Path, *, with_qpos: bool = True) -> list[Trajectory]
     with np.load(p) as z:
         a = {k: z[k] for k in z.files if with_qpos or k not in ("qpos", "qpos_times")}
     rec, qoff = a["rec_offsets"], a["q_offsets"]
+    unstable = a.get("unstable", np.full(len(a["candidate_id"]), ""))
     out = []
     for i, cid in enumerate(a["candidate_id"]):
         r0, r1 = rec[i], rec[i + 1]
@@ -73,6 +77,7 @@ def load_trajectories(path: Path, *, with_qpos: bool = True) -> list[Trajectory]
                 qpos_times=a["qpos_times"][q0:q1] if with_qpos else np.zeros(0),
                 fell=bool(a["fell"][i]),
                 steps=int(a["steps"][i]),
+                unstable=str(unstable[i]),
             )
         )
     return out

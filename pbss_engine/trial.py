@@ -14,6 +14,18 @@ rolled out in chunks of ``record_every`` steps so that fallen trials leave the b
 starts with a zero warm-start, which makes a trial's result independent of the batch and thread
 it runs in (``hst`` and ``hmt`` agree bit for bit; :func:`reference_trajectory` steps the same
 trial in plain Python and agrees too).
+
+A trial whose simulation goes bad ends ``unstable``, with the reason in ``Trajectory.unstable``:
+a MuJoCo warning (NaN/Inf/huge qpos, qvel or qacc, after which MuJoCo resets the data to qpos0 —
+that would look like a teleport; NaN controls; contact or constraint buffer full), a non-finite
+state, or the object moving faster than ``MAX_OBJECT_SPEED`` between two records. ``mujoco.rollout``
+(4.0.1) stops stepping a trial at the first warning and repeats its last state for the rest of the
+call, clearing the counters at the start of each call; a chunk whose sim time does not advance at
+every step is therefore unstable, and the chunk is re-stepped in Python to name the warning. The
+chunk that went bad is dropped: the trajectory ends at its last good record. A warning raised by
+the very last step of a chunk that neither resets nor recurs in the next chunk goes unseen (a
+single step with zeroed controls or a missing contact); the Python path sees exactly what the
+batched path sees.
 """
 
 from __future__ import annotations
@@ -42,6 +54,38 @@ CONTROL_SPEC = (
     | mujoco.mjtState.mjSTATE_MOCAP_POS
     | mujoco.mjtState.mjSTATE_MOCAP_QUAT
 )
+
+# m/s: faster than this between two records is not physics (a squeeze ejecting an object reaches
+# ~1 m/s, a 0.1 s fall 1 m/s, the lift 0.5 m/s) but an exploding contact: the trial is unstable
+MAX_OBJECT_SPEED = 10.0
+
+_WARNING_TEXT: dict[mujoco.mjtWarning, str] = {
+    mujoco.mjtWarning.mjWARN_INERTIA: "inertia matrix too close to singular",
+    mujoco.mjtWarning.mjWARN_CONTACTFULL: "contact buffer full",
+    mujoco.mjtWarning.mjWARN_CNSTRFULL: "constraint buffer full",
+    mujoco.mjtWarning.mjWARN_BADQPOS: "NaN, Inf or huge value in qpos (MuJoCo reset the state)",
+    mujoco.mjtWarning.mjWARN_BADQVEL: "NaN, Inf or huge value in qvel (MuJoCo reset the state)",
+    mujoco.mjtWarning.mjWARN_BADQACC: "NaN, Inf or huge value in qacc (MuJoCo reset the state)",
+    mujoco.mjtWarning.mjWARN_BADCTRL: "NaN, Inf or huge value in ctrl (MuJoCo zeroed the controls)",
+}
+
+
+def warning_reason(data: mujoco.MjData, step: int) -> str:
+    """The MuJoCo warnings raised in ``data`` (since its counters were last cleared), as a reason
+    naming each and ``step``; "" when there are none."""
+    parts = [
+        f"{text} ({w.name}, index {data.warning[int(w)].lastinfo})"
+        for w, text in _WARNING_TEXT.items()
+        if data.warning[int(w)].number
+    ]
+    return f"{'; '.join(parts)} at step {step}" if parts else ""
+
+
+def _clear_warnings(data: mujoco.MjData) -> None:
+    for i in range(len(data.warning)):
+        data.warning[i].number = 0
+        data.warning[i].lastinfo = 0
+
 
 GRAVITY_SETS: dict[str, tuple[tuple[float, float, float], ...]] = {
     "down": ((0.0, 0.0, -1.0),),
@@ -80,13 +124,15 @@ class TrialConfig:
             raise ConfigError("trial.qpos_every must divide trial.record_every and trial.close_steps")
         if not 0.0 <= self.lift_height <= 0.10:
             raise ConfigError(f"trial.lift_height must lie in [0, 0.10] m (the lift joint's range), got {self.lift_height}")
-        if not self.fall_distance > 0:
-            raise ConfigError(f"trial.fall_distance must be positive, got {self.fall_distance}")
+        if not 0 < self.fall_distance < np.inf:
+            raise ConfigError(f"trial.fall_distance must be a positive number [m], got {self.fall_distance}")
+        if not 0 < self.gravity_magnitude <= 1000:
+            raise ConfigError(f"trial.gravity_magnitude must lie in (0, 1000] m/s², got {self.gravity_magnitude}")
         if not self.gravity:
-            raise ConfigError("trial.gravity needs at least one direction")
+            raise ConfigError("trial.gravity needs at least one direction: a list of 3-vectors, or down, five or six")
         for g in self.gravity:
-            if len(g) != 3 or not np.linalg.norm(g) > 0:
-                raise ConfigError(f"trial.gravity direction {g} must be a non-zero 3-vector")
+            if len(g) != 3 or not np.all(np.isfinite(g)) or not np.linalg.norm(g) > 0:
+                raise ConfigError(f"trial.gravity direction {g} must be a finite non-zero 3-vector")
 
     @property
     def nstep(self) -> int:
@@ -105,6 +151,10 @@ class Trajectory:
     times: (n,) sim time [s] of each pose. contacts: (n, 3) contact counts with the left finger,
     right finger and palm; forces: (n, 3) total normal force [N] on each.
     qpos: (k, nq) float32 full model state every ``qpos_every`` steps from the start, for replay.
+    fell: the trial ended early: the object fell, or the simulation went unstable.
+    unstable: why the simulation went bad ("" when it did not); the trial ended at its last good
+    record, so an unstable trial always has ``fell`` set too (readers that do not know about
+    instability score it a fall, never a good grasp).
     """
 
     candidate_id: str
@@ -118,6 +168,7 @@ class Trajectory:
     qpos_times: np.ndarray = field(repr=False)
     fell: bool
     steps: int  # steps simulated before the trial ended
+    unstable: str = ""
 
     @property
     def final_pose(self) -> Pose:
@@ -282,6 +333,7 @@ class TrialRunner:
         nrec_done = np.zeros(n, int)
         steps_done = np.zeros(n, int)
         alive = np.ones(n, bool)
+        unstable = [""] * n
         bounds = [0, c.close_steps, *range(c.close_steps + c.record_every, c.nstep + 1, c.record_every)]
         release = None
         for k in range(len(bounds) - 1):
@@ -298,6 +350,13 @@ class TrialRunner:
                 initial_warmstart=np.zeros((idx.size, self.model.nv)),
                 persistent_pool=self.nthread > 1,
             )
+            faults = self._chunk_faults([models[i] for i in idx], states[idx], controls[idx, s0:s1], st, sd, s0=s0)
+            if any(faults):
+                ok = np.array([not f for f in faults])
+                for j in np.flatnonzero(~ok):
+                    unstable[idx[j]] = faults[j]
+                alive[idx[~ok]] = False
+                idx, st, sd = idx[ok], st[ok], sd[ok]
             states[idx] = st[:, -1]
             steps_done[idx] = s1
             keep = np.arange(c.qpos_every - 1, s1 - s0, c.qpos_every)
@@ -331,9 +390,65 @@ class TrialRunner:
                     qpos_times=np.arange(kq) * c.qpos_every * dt,
                     fell=bool(not alive[i]),
                     steps=int(steps_done[i]),
+                    unstable=unstable[i],
                 )
             )
         return out
+
+    # -- instability -------------------------------------------------------------------------
+
+    def _chunk_faults(
+        self,
+        models: Sequence[mujoco.MjModel],
+        start: np.ndarray,
+        controls: np.ndarray,
+        states: np.ndarray,
+        sensordata: np.ndarray,
+        *,
+        s0: int,
+    ) -> list[str]:
+        """Per trial of a rolled-out chunk, why it is unstable ("" when it is not).
+
+        start: (n, nstate) states the chunk began from; controls: (n, k, ncontrol); states and
+        sensordata: rollout's (n, k, ·) outputs; s0: steps done before the chunk.
+        """
+        times = np.concatenate([start[:, :1], states[:, :, 0]], axis=1)
+        stalled = (np.diff(times, axis=1) <= 0).any(axis=1)  # a warning froze or reset the data
+        out = self._end_faults(start, states[:, -1], sensordata[:, -1], s0, s0 + controls.shape[1])
+        for j in np.flatnonzero(stalled):
+            out[j] = self._diagnose(models[int(j)], start[j], controls[j], s0)
+        return out
+
+    def _end_faults(self, start: np.ndarray, end: np.ndarray, sensordata: np.ndarray, s0: int, s1: int) -> list[str]:
+        """Per trial, a non-finite end state or an implausibly fast object between ``start`` and
+        ``end`` (n, nstate) states, ``s1 - s0`` steps apart; "" when neither."""
+        finite = np.isfinite(end).all(axis=1) & np.isfinite(sensordata).all(axis=1)
+        seconds = (s1 - s0) * float(self.model.opt.timestep)
+        with np.errstate(invalid="ignore"):
+            moved = np.linalg.norm(self.object_in_gref(end)[:, :3] - self.object_in_gref(start)[:, :3], axis=1)
+        out = []
+        for ok, dist in zip(finite, moved, strict=True):
+            if not ok:
+                out.append(f"non-finite state at step {s1}")
+            elif dist > MAX_OBJECT_SPEED * seconds:
+                out.append(f"object moved {dist:.3g} m in {seconds:.3g} s (faster than {MAX_OBJECT_SPEED:g} m/s) "
+                           f"by step {s1}")
+            else:
+                out.append("")
+        return out
+
+    def _diagnose(self, m: mujoco.MjModel, start: np.ndarray, controls: np.ndarray, s0: int) -> str:
+        """Re-step one stalled chunk in Python (as rollout does) to name the warning that stopped it."""
+        d = mujoco.MjData(m)
+        mujoco.mj_setState(m, d, start, STATE_SPEC)
+        d.qacc_warmstart[:] = 0.0
+        for k, ctl in enumerate(controls):
+            mujoco.mj_setState(m, d, ctl, CONTROL_SPEC)
+            mujoco.mj_step(m, d)
+            reason = warning_reason(d, s0 + k + 1)
+            if reason:
+                return reason
+        return f"the simulation stalled in steps {s0 + 1}-{s0 + len(controls)}"
 
     # -- reference and real-time paths -------------------------------------------------------
 
@@ -364,13 +479,22 @@ class TrialRunner:
         poses, contacts, forces, qpos = [], [], [], [d.qpos.astype(np.float32).copy()]
         release = None
         fell = False
+        unstable = ""
         step = 0
         full = np.empty(self.nstate)
+        chunk_start, chunk_state = 0, state.copy()
         t_wall = time.perf_counter()
         bounds = {c.close_steps, *range(c.close_steps + c.record_every, c.nstep + 1, c.record_every)}
         for step in range(1, c.nstep + 1):
+            if step - 1 == chunk_start:
+                _clear_warnings(d)  # as each rollout call does
             mujoco.mj_setState(m, d, ctl[step - 1], CONTROL_SPEC)
+            t_before = d.time
             mujoco.mj_step(m, d)
+            # rollout sees a warning at the next step of its chunk, or at once when the data was reset
+            if (step not in bounds or d.time <= t_before) and (reason := warning_reason(d, step)):
+                unstable = reason
+                break
             if step % c.qpos_every == 0:
                 qpos.append(d.qpos.astype(np.float32).copy())
             if on_step is not None:
@@ -386,6 +510,11 @@ class TrialRunner:
                     time.sleep(ahead)
             if step in bounds:
                 mujoco.mj_getState(m, d, full, STATE_SPEC)
+                fault = self._end_faults(chunk_state[None], full[None], d.sensordata[None], chunk_start, step)[0]
+                if fault:
+                    unstable = fault
+                    break
+                chunk_start, chunk_state = step, full.copy()
                 p = self.object_in_gref(full)
                 poses.append(p)
                 cn, fo = self._contacts(d.sensordata.copy())
@@ -397,6 +526,9 @@ class TrialRunner:
                 if np.linalg.norm(p[:3] - release) > c.fall_distance:
                     fell = True
                     break
+        if unstable:  # the chunk that went bad is dropped, as in the batched path
+            fell, step = True, chunk_start
+            qpos = qpos[: chunk_start // c.qpos_every + 1]
         dt = m.opt.timestep
         r = len(poses)
         return Trajectory(
@@ -411,4 +543,5 @@ class TrialRunner:
             qpos_times=np.arange(len(qpos)) * c.qpos_every * dt,
             fell=fell,
             steps=step,
+            unstable=unstable,
         )

@@ -392,7 +392,7 @@ class InteractiveSession:
                 if skip or jump is not None or quit_:
                     rec = {"id": cand.id, "gravity_id": g, "outcome": "skipped", "score": None, "color": "#888888"}
                 else:
-                    s = score_poses(traj.poses, traj.fell, self.metric)
+                    s = score_poses(traj.poses, traj.fell, self.metric, unstable=bool(traj.unstable))
                     rec = {"id": cand.id, "gravity_id": g, "outcome": s.outcome.value, "score": round(s.score, 4),
                            "color": outcome_hex(s.outcome)}
                     if self.view is not None:

@@ -57,7 +57,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                               **{f"contacts_{f}": _INT for f in FINGERS}}),
     "/trial/outcome": _schema({"trial": _STR, "candidate_id": _STR, "gravity_id": _INT, "mode": _STR,
                                "outcome": _STR, "score": _NUM, "st": _NUM, "sr": _NUM, "tm": _NUM, "rm": _NUM,
-                               "second_half": _NUM, "fell": {"type": "boolean"}, "color": _STR}),
+                               "second_half": _NUM, "fell": {"type": "boolean"}, "unstable": _STR, "color": _STR}),
     "/run/summary": _schema({"counts": {"type": "object"}, "score_histogram": {"type": "object"},
                              "metric": {"type": "object"}, "trials": _INT}),
 }
@@ -200,7 +200,8 @@ class McapLogger:
         self.json["/trial/outcome"].log({
             "trial": trial.key, "candidate_id": trial.candidate.id, "gravity_id": t.gravity_id,
             "mode": trial.candidate.mode, "outcome": trial.outcome.value, "score": s.score, "st": s.st, "sr": s.sr,
-            "tm": s.tm, "rm": s.rm, "second_half": s.second_half, "fell": t.fell, "color": f"#{r:02x}{g:02x}{b:02x}",
+            "tm": s.tm, "rm": s.rm, "second_half": s.second_half, "fell": t.fell, "unstable": t.unstable,
+            "color": f"#{r:02x}{g:02x}{b:02x}",
         }, log_time=_ns(t_end))
         self.scores.append(s.score)
         self.trials_logged += 1

@@ -21,7 +21,7 @@ paths::
       outcome                           TextLog at the trial's end (colour = outcome)
       forces/{left,right,palm}          Scalars: recorded normal contact force [N]
       contacts/{left,right,palm}        Scalars: recorded contact counts
-    run/counts                          BarChart: candidates per outcome (fall, bad, good, discovered)
+    run/counts                          BarChart: candidates per outcome (fall, bad, good, discovered, unstable)
     run/score_histogram                 BarChart: trial scores in 20 bins over [0, 1]
     run/thresholds                      TextDocument: the metric the labels come from
 
@@ -57,7 +57,7 @@ from pbss_viz.replay import RunReplay, StateReplayer, TrialView, interval_moveme
 FORCE_SCALE = 0.0005  # m of arrow per N of normal force
 HIST_BINS = 20
 FINGERS = ("left", "right", "palm")
-OUTCOME_ORDER = ("fall", "bad", "good", "discovered")
+OUTCOME_ORDER = ("fall", "bad", "good", "discovered", "unstable")
 
 
 def _rr() -> Any:
@@ -108,7 +108,7 @@ def blueprint(keys: Sequence[str] = ()) -> Any:
                 rrb.TimeSeriesView(name="finger forces [N]", origin="/", contents=each("forces/**"),
                                    plot_legend=rrb.PlotLegend(visible=False)),
                 rrb.Horizontal(
-                    rrb.BarChartView(name="outcomes (fall, bad, good, discovered)", origin="/run/counts"),
+                    rrb.BarChartView(name="outcomes (fall, bad, good, discovered, unstable)", origin="/run/counts"),
                     rrb.BarChartView(name="score histogram", origin="/run/score_histogram"),
                 ),
                 rrb.TextLogView(name="outcomes", origin="/trials"),
@@ -207,7 +207,7 @@ class RerunLogger:
                     f"**trial {index}: `{trial.candidate.id}` gravity {t.gravity_id} ({trial.candidate.mode})**  \n"
                     f"**{trial.outcome.value}**, score {s.score:.3f} (St {s.st:.3f}, Sr {s.sr:.3f}; "
                     f"tm {s.tm * 1000:.3f} mm, rm {s.rm:.2e}; second half {s.second_half:.3f})"
-                    + ("; fell" if t.fell else ""),
+                    + (f"; unstable: {t.unstable}" if t.unstable else "; fell" if t.fell else ""),
                     media_type="text/markdown",
                 ),
             )

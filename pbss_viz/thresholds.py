@@ -23,7 +23,7 @@ from pbss_viz.palette import outcome_hex
 from pbss_viz.replay import RunReplay
 
 PARAMS = ("pos_th", "rot_th", "threshold")
-OUTCOMES = ("good", "discovered", "bad", "fall")
+OUTCOMES = ("good", "discovered", "bad", "fall", "unstable")
 
 
 @dataclass(frozen=True)

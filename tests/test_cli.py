@@ -72,3 +72,54 @@ def test_run_and_rescore(tmp_path: Path) -> None:
     assert sum(info["counts"].values()) == 8
     r3 = pbss("run", str(box), "--out", str(out), "--quiet", cache=tmp_path)
     one_line_error(r3, "--force")
+
+
+def test_internal_error_is_one_line_and_traceback_only_with_v(monkeypatch: pytest.MonkeyPatch,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    from pbss_engine import cli
+
+    def boom(args: object) -> int:
+        raise RuntimeError("boom\nsecond line")
+
+    monkeypatch.setattr(cli, "cmd_grippers", boom)
+    assert cli.main(["grippers"]) == 1
+    err = capsys.readouterr().err
+    assert err.strip().splitlines() == [
+        "pbss: internal error: RuntimeError: boom second line (run with -v for the traceback, and please report it)"
+    ]
+    assert cli.main(["-v", "grippers"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "in boom" in err
+    assert err.strip().splitlines()[-1].startswith("pbss: internal error: RuntimeError: boom")
+
+
+def test_sigterm_keeps_finished_parts(tmp_path: Path) -> None:
+    """SIGTERM ends a run like Ctrl-C: finished parts stay, one line, exit 143 (128 + SIGTERM)."""
+    import signal
+    import time
+
+    box = tmp_path / "box.obj"
+    trimesh.creation.box((0.04, 0.03, 0.05)).export(box)
+    cfg = tmp_path / "slow.json"  # small parts, long trials: the run is caught half-way
+    cfg.write_text(json.dumps({"chunk_size": 2, "trial": {"batch_size": 2, "hold_steps": 3000}}))
+    out = tmp_path / "run"
+    env = {**os.environ, "PBSS_CACHE": str(tmp_path)}
+    proc = subprocess.Popen([sys.executable, "-m", "pbss_engine.cli", "run", str(box), "--config", str(cfg),
+                             "--samples", "60", "--mode", "hst", "--out", str(out), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 240
+        while not list((out / "parts").glob("part_*.npz")) and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 143, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("pbss: terminated; finished batches are kept"), lines[0]
+    assert list((out / "parts").glob("part_*.npz")) and not (out / "run.json").exists()

@@ -86,10 +86,9 @@ def test_rescore_reproduces_and_relabels(hst_run: Path) -> None:
     assert (hst_run / "rescored" / "grasps.xml").is_file()
 
 
-def test_resume_after_interruption(box_obj: Path, cache_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    cfg = load_config(None, small(box_obj, mode="hst"))
+def test_resume_after_interruption(box_obj: Path, cache_dir: Path, tmp_path: Path) -> None:
+    cfg = load_config(None, small(box_obj, mode="hst", chunk_size=2))
     out = tmp_path / "resumed"
-    monkeypatch.setattr(pipeline, "BLOCK", 2)
     calls = {"n": 0}
 
     def stop_after_two(done: int, total: int, counts: dict[str, int], elapsed: float) -> None:

@@ -185,7 +185,7 @@ def _object_geoms(shape: str, body: mujoco.MjsBody) -> None:
         r_in, r_out, h = MUG
         _ring(body, r_in, r_out, h)
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r_out, 0.003, 0], pos=[0, 0, -0.032])
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.003, 0.006, 0.0225], pos=[0.034, 0, 0])
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.003, 0.006, 0.0225], pos=[0.0305, 0, 0])
     else:
         _ring(body, *TUBE)
 
