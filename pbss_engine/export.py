@@ -116,8 +116,9 @@ def read_grasps_xml(path: Path) -> GraspSet:
 
 def write_grasps_npz(path: Path, gs: GraspSet) -> None:
     """Arrays: ``gripper_in_object`` and ``object_in_gripper`` (n, 4, 4), ``width``, ``score``,
-    ``kind``, ``mode``, ``id`` (n,) and scalars ``object``, ``gripper``, ``scale``."""
-    import io
+    ``kind``, ``mode``, ``id`` (n,) and scalars ``object``, ``gripper``, ``scale``; the file's bytes
+    depend only on the grasps (no zip timestamps)."""
+    from pbss_engine.cache import npz_bytes
 
     n = len(gs.grasps)
     arrays = {
@@ -132,9 +133,7 @@ def write_grasps_npz(path: Path, gs: GraspSet) -> None:
         "gripper": np.array(gs.gripper),
         "scale": np.array(gs.scale),
     }
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
-    atomic_write_bytes(Path(path), buf.getvalue())
+    atomic_write_bytes(Path(path), npz_bytes(arrays))
 
 
 # -- ACRONYM-style HDF5 and the flat table ---------------------------------------------------------
@@ -279,7 +278,7 @@ def write_table(path: Path, rows: Sequence[tuple[object, ...]], *, fmt: str) -> 
     except ImportError:
         from pbss_engine.errors import MissingDependencyError
 
-        raise MissingDependencyError("pyarrow", "the Parquet grasp table") from None
+        raise MissingDependencyError("pyarrow", "the Parquet grasp table", "parquet") from None
     cols: list[list[object]] = [[r[i] for r in rows] for i in range(len(TABLE_COLUMNS))]
     table = pa.table(dict(zip(TABLE_COLUMNS, cols, strict=True)))
     sink = pa.BufferOutputStream()

@@ -1,0 +1,69 @@
+"""Dataset throughput of ``pbss batch``: ``local`` vs ``ray`` on the same objects, in one run.
+
+Ten EGAD objects (``../shared/data/egad_eval``) with ``franka_hand``, EGAD-style fit, the default
+sampler and trial protocol. Each executor runs twice: *cold* (a fresh cache, so CoACD runs for
+every object, as on a new dataset) and *warm* (the same cache again, a dataset re-labelled with
+new physics or thresholds costs this). Prints objects/hour, trials/s and the ray/local ratio.
+
+    python benchmarks/bench_batch.py [--objects A0 A3 ...] [--workers 2] [--max-candidates 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from pbss_engine.batch import collect_objects, run_batch
+from pbss_engine.config import load_config
+from pbss_engine.executors import make_executor
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "egad_eval"
+OBJECTS = ("A0", "A3", "B2", "B4", "C1", "C5", "D1", "E3", "F2", "G2")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--objects", nargs="+", default=list(OBJECTS))
+    ap.add_argument("--workers", type=int, default=0, help="cores (0 = all)")
+    ap.add_argument("--max-candidates", type=int, default=0, help="0 = every candidate the sampler finds")
+    ap.add_argument("--executors", nargs="+", default=["local", "ray"], choices=["local", "ray"])
+    args = ap.parse_args()
+    paths = [DATA / f"{o}.obj" for o in args.objects]
+    missing = [p.name for p in paths if not p.is_file()]
+    if missing:
+        print(f"EGAD objects {missing} not in {DATA.resolve()}", file=sys.stderr)
+        return 2
+    items = collect_objects(paths)
+    base = load_config(None, {"fit_to_gripper": True, "max_candidates": args.max_candidates})
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="pbss-bench-batch-") as tmp:
+        for name in args.executors:
+            cache = Path(tmp) / f"cache-{name}"
+            for phase in ("cold", "warm"):
+                out = Path(tmp) / f"{name}-{phase}"
+                executor = make_executor(name, workers=args.workers)
+                t0 = time.perf_counter()
+                s = run_batch(base, items, out=out, executor=executor, cache_dir=cache)
+                wall = time.perf_counter() - t0
+                done = sum(o.status == "done" for o in s.objects)
+                grasps = sum(o.grasps for o in s.objects)
+                rows.append((name, phase, done, s.trials, grasps, wall))
+                print(f"{name:5s} {phase}: {done}/{len(items)} objects, {s.trials} trials, {wall:.1f} s", flush=True)
+                shutil.rmtree(out)
+    print()
+    print(f"{'executor':8s} {'cache':5s} {'objects':>7s} {'trials':>7s} {'grasps':>7s} {'wall s':>7s} "
+          f"{'objects/h':>9s} {'trials/s':>8s} {'vs local':>8s}")
+    local = {phase: wall for name, phase, _, _, _, wall in rows if name == "local"}
+    for name, phase, done, trials, grasps, wall in rows:
+        ratio = f"{local[phase] / wall:.2f}x" if phase in local else "-"
+        print(f"{name:8s} {phase:5s} {done:7d} {trials:7d} {grasps:7d} {wall:7.1f} {done / wall * 3600:9.0f} "
+              f"{trials / wall:8.1f} {ratio:>8s}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
