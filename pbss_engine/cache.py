@@ -26,8 +26,9 @@ format's CRC-32 per array catches corruption); if every array reads back it is a
 manifest is written), otherwise it is rebuilt. A scene folder without a manifest is rebuilt
 (cheap: its hulls are cached).
 
-:func:`npz_bytes` writes ``.npz`` archives whose bytes depend only on the arrays: ``np.savez``
-stamps each member with the current time, so two identical runs wrote different files.
+:func:`npz_bytes` writes ``.npz`` archives whose bytes depend only on the arrays. (``np.savez``
+happens to date its members 1980-01-01 on Python 3.11 too, but only through zipfile's defaults;
+PBSS sets date, system and attributes itself, so its files stay byte-stable across versions.)
 """
 
 from __future__ import annotations
