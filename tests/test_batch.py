@@ -229,3 +229,19 @@ def test_ray_missing_says_how_to_install(monkeypatch: pytest.MonkeyPatch) -> Non
         make_executor("ray")
     with pytest.raises(InputError, match="--address is for --executor ray"):
         make_executor("local", address="head:6379")
+
+
+def test_parquet_table_and_an_object_where_nothing_holds(meshes: list[Path], cache_dir: Path, tmp_path: Path) -> None:
+    pq = pytest.importorskip("pyarrow.parquet")
+    # without friction nothing holds: the object finishes, is reported failed, and the batch goes on
+    cfg = load_config(None, {**SMALL, "max_candidates": 6, "physics.friction": 0.0})
+    summary = batch.run_batch(cfg, batch.collect_objects(meshes[:1]), out=tmp_path / "ice",
+                              executor=LocalExecutor(workers=2), cache_dir=cache_dir, table_format="parquet")
+    [box] = summary.objects
+    assert box.status == "failed" and box.error.startswith("no candidate held (6 tried")
+    assert (tmp_path / "ice" / "box" / "run.json").is_file()  # finished: a resume does not redo it
+    table = pq.read_table(tmp_path / "ice" / "grasps.parquet")
+    assert table.num_rows == 6 and set(table.column("object_in_gripper").to_pylist()) == {0}
+    assert table.column_names[:4] == ["object", "grasp_id", "kind", "mode"]
+    index = json.loads((tmp_path / "ice" / "dataset.json").read_text())
+    assert index["table"] == "grasps.parquet" and index["totals"]["failed"] == 1
