@@ -140,6 +140,36 @@ def test_ray_gives_the_same_dataset(local_batch: Path, meshes: list[Path], cache
         assert a[k] == b[k], k
 
 
+
+def test_existing_cluster_via_address(local_batch: Path, meshes: list[Path], tmp_path: Path) -> None:
+    """``--address``: a Ray cluster started apart (``ray start --head``) whose workers keep their own
+    cache; the driver's cache stays untouched and the dataset is the same."""
+    pytest.importorskip("ray")
+    import shutil
+    import socket
+
+    ray_cli = shutil.which("ray") or str(Path(sys.executable).with_name("ray"))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    worker_cache = tmp_path / "worker-cache"
+    env = {**os.environ, "PBSS_CACHE": str(worker_cache), "RAY_USAGE_STATS_ENABLED": "0"}
+    subprocess.run([ray_cli, "start", "--head", "--port", str(port), "--num-cpus", "2", "--node-ip-address",
+                    "127.0.0.1", "--include-dashboard", "false", "--disable-usage-stats"],
+                   check=True, env=env, capture_output=True, timeout=120)
+    try:
+        out, driver_cache = tmp_path / "cluster", tmp_path / "driver-cache"
+        summary = batch.run_batch(load_config(None, SMALL), batch.collect_objects(meshes), out=out,
+                                  executor=make_executor("ray", address=f"127.0.0.1:{port}"), cache_dir=driver_cache)
+        assert [o.name for o in summary.failures] == ["broken"]
+    finally:
+        subprocess.run([ray_cli, "stop", "--force"], check=False, capture_output=True, timeout=120)
+    assert list((worker_cache / "hulls").glob("*.npz")) and not driver_cache.exists()
+    a, b = _dataset(local_batch), _dataset(out)
+    for k in a:
+        assert a[k] == b[k], k
+
+
 def _batch_cmd(objects: list[Path], out: Path, cache: Path) -> list[str]:
     flags = ["--max-candidates", "60", "--samples", "80", "--chunk", "4", "--workers", "2", "--prepare-workers", "1"]
     return [sys.executable, "-m", "pbss_engine.cli", "batch", *map(str, objects), "--out", str(out),
