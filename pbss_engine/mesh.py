@@ -196,7 +196,7 @@ def _select_bodies(mesh: trimesh.Trimesh, bodies: str, p: Path, notes: list[str]
     if n_debris:
         notes.append(
             f"{p.name}: {n_debris} tiny disconnected piece(s) (< {DEBRIS_FRACTION:.0%} of the largest body's "
-            f"surface) {'dropped' if bodies == 'largest' else 'ignored'}"
+            f"surface) {'dropped' if bodies == 'largest' else 'not counted as bodies, kept with the object'}"
         )
     if bodies != "largest":
         if n_bodies > 1:
