@@ -19,6 +19,7 @@ import hashlib
 import logging
 import os
 import signal
+import socket
 import tempfile
 import time
 from collections import OrderedDict
@@ -174,6 +175,7 @@ class RayExecutor:
         if not ray.is_initialized():
             kwargs: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.ERROR}
             if address:
+                _check_reachable(address)
                 try:
                     ray.init(address=address, **kwargs)
                 except (ConnectionError, RuntimeError, ValueError) as e:
@@ -226,6 +228,22 @@ class RayExecutor:
     def close(self, *, wait: bool = True) -> None:
         if self._owns:
             self._ray.shutdown()
+
+
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast on a cluster address nothing answers at (``ray.init`` would retry for minutes)."""
+    if address == "auto":
+        return
+    hostport = address.split("://", 1)[-1].rsplit("/", 1)[0]
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        raise InputError(f"--address '{address}' is not host:port: use e.g. head:6379 (or ray://head:10001)")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as e:
+        raise InputError(f"nothing answers at the Ray address '{address}' ({e.strerror or e}): start the cluster "
+                         "with `ray start --head`, or check --address") from None
 
 
 def unwrap(error: BaseException) -> BaseException:

@@ -275,3 +275,18 @@ def test_parquet_table_and_an_object_where_nothing_holds(meshes: list[Path], cac
     assert table.column_names[:4] == ["object", "grasp_id", "kind", "mode"]
     index = json.loads((tmp_path / "ice" / "dataset.json").read_text())
     assert index["table"] == "grasps.parquet" and index["totals"]["failed"] == 1
+
+
+def test_unreachable_cluster_fails_fast() -> None:
+    pytest.importorskip("ray")
+    import socket
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.monotonic()
+    with pytest.raises(InputError, match="nothing answers at the Ray address"):
+        make_executor("ray", address=f"127.0.0.1:{port}")
+    assert time.monotonic() - t0 < 30  # not ray.init's minutes of retries
+    with pytest.raises(InputError, match="is not host:port"):
+        make_executor("ray", address="head-without-port")
