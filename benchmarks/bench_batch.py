@@ -3,7 +3,8 @@
 Ten EGAD objects (``../shared/data/egad_eval``) with ``franka_hand``, EGAD-style fit, the default
 sampler and trial protocol. Each executor runs twice: *cold* (a fresh cache, so CoACD runs for
 every object, as on a new dataset) and *warm* (the same cache again, a dataset re-labelled with
-new physics or thresholds costs this). Prints objects/hour, trials/s and the ray/local ratio.
+new physics or thresholds costs this). Prints objects/hour, trials/s, the ray/local ratio and, for
+``local`` (whose workers are this process's children), the share of the cores kept busy.
 
     python benchmarks/bench_batch.py [--objects A0 A3 ...] [--workers 2] [--max-candidates 0]
 """
@@ -11,6 +12,8 @@ new physics or thresholds costs this). Prints objects/hour, trials/s and the ray
 from __future__ import annotations
 
 import argparse
+import math
+import resource
 import shutil
 import sys
 import tempfile
@@ -23,6 +26,12 @@ from pbss_engine.executors import make_executor
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "egad_eval"
 OBJECTS = ("A0", "A3", "B2", "B4", "C1", "C5", "D1", "E3", "F2", "G2")
+
+
+def _cpu_seconds() -> float:
+    """CPU time of this process and of its children that have ended (user + system)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def main() -> int:
@@ -46,22 +55,26 @@ def main() -> int:
             for phase in ("cold", "warm"):
                 out = Path(tmp) / f"{name}-{phase}"
                 executor = make_executor(name, workers=args.workers)
+                cpu0 = _cpu_seconds()
                 t0 = time.perf_counter()
                 s = run_batch(base, items, out=out, executor=executor, cache_dir=cache)
                 wall = time.perf_counter() - t0
+                # the preparation pool is shut down (its processes reaped) when run_batch returns
+                busy = (_cpu_seconds() - cpu0) / (wall * executor.cpus) if name == "local" else float("nan")
                 done = sum(o.status == "done" for o in s.objects)
                 grasps = sum(o.grasps for o in s.objects)
-                rows.append((name, phase, done, s.trials, grasps, wall))
+                rows.append((name, phase, done, s.trials, grasps, wall, busy))
                 print(f"{name:5s} {phase}: {done}/{len(items)} objects, {s.trials} trials, {wall:.1f} s", flush=True)
                 shutil.rmtree(out)
     print()
     print(f"{'executor':8s} {'cache':5s} {'objects':>7s} {'trials':>7s} {'grasps':>7s} {'wall s':>7s} "
-          f"{'objects/h':>9s} {'trials/s':>8s} {'vs local':>8s}")
-    local = {phase: wall for name, phase, _, _, _, wall in rows if name == "local"}
-    for name, phase, done, trials, grasps, wall in rows:
+          f"{'objects/h':>9s} {'trials/s':>8s} {'vs local':>8s} {'cores busy':>10s}")
+    local = {phase: wall for name, phase, _, _, _, wall, _ in rows if name == "local"}
+    for name, phase, done, trials, grasps, wall, busy in rows:
         ratio = f"{local[phase] / wall:.2f}x" if phase in local else "-"
+        use = "-" if math.isnan(busy) else f"{busy:.0%}"
         print(f"{name:8s} {phase:5s} {done:7d} {trials:7d} {grasps:7d} {wall:7.1f} {done / wall * 3600:9.0f} "
-              f"{trials / wall:8.1f} {ratio:>8s}")
+              f"{trials / wall:8.1f} {ratio:>8s} {use:>10s}")
     return 0
 
 

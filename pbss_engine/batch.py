@@ -18,6 +18,7 @@ import argparse
 import hashlib
 import json
 import logging
+import math
 import sys
 import time
 from collections import deque
@@ -183,6 +184,8 @@ def run_batch(
     trials = 0
     failures: dict[str, str] = {o.name: o.error for o in statuses.values() if o.status == "failed"}
 
+    jobs = list(prep_queue)
+
     def fail(job: _Job, message: str) -> None:
         job.failed = True
         statuses[job.item.name] = ObjectStatus(job.item.name, job.item.path, "failed", error=message)
@@ -190,6 +193,7 @@ def run_batch(
         log.warning("%s: %s", job.item.name, message)
         if job.prep is not None:
             executor.release(job.prep)
+            job.prep, job.trajectories = None, []
 
     def report() -> None:
         if progress is None:
@@ -242,9 +246,10 @@ def run_batch(
                     continue
                 assert job.prep is not None
                 inflight[executor.submit_chunk(job.prep, cands)] = ("chunk", job, name)
-            # prepare ahead only as far as simulation keeps up, so objects finish one after another
+            # keep every preparation slot busy (CoACD overlaps simulation), but hold at most a few
+            # prepared objects waiting for simulation: memory stays bounded, objects finish in order
             while (prep_queue and sum(1 for k, _, _ in inflight.values() if k == "prepare") < executor.prepare_slots
-                   and len(chunk_queue) <= 2 * executor.chunk_slots):
+                   and sum(1 for j in jobs if j.prep is not None) <= executor.prepare_slots + 1):
                 job = prep_queue.popleft()
                 try:
                     job.folder = RunFolder(out / job.item.name, job.cfg, force=force)
@@ -387,7 +392,7 @@ class _Printer:
         if not self.enabled or (now - self.last < 2.0 and p.objects_done < p.objects_total):
             return
         self.last = now
-        eta = "?" if p.eta_s != p.eta_s else f"{p.eta_s / 60:.1f} min"
+        eta = "?" if math.isnan(p.eta_s) else f"{p.eta_s / 60:.1f} min"
         fails = f"  failures {len(p.failures)}: {', '.join(sorted(p.failures))}" if p.failures else ""
         print(f"objects {p.objects_done}/{p.objects_total}  {p.trials} trials  {p.trials_per_s:6.1f}/s  ETA {eta}{fails}",  # noqa: T201
               file=sys.stderr, flush=True)
