@@ -386,10 +386,11 @@ class _Printer:
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
         self.last = 0.0
+        self.every = 2.0 if sys.stderr.isatty() else 30.0  # a log file gets a line every 30 s
 
     def __call__(self, p: BatchProgress) -> None:
         now = time.perf_counter()
-        if not self.enabled or (now - self.last < 2.0 and p.objects_done < p.objects_total):
+        if not self.enabled or (now - self.last < self.every and p.objects_done < p.objects_total):
             return
         self.last = now
         eta = "?" if math.isnan(p.eta_s) else f"{p.eta_s / 60:.1f} min"

@@ -348,7 +348,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     c = summary.counts
     print(f"demo object {path}: {summary.trials} trials, good {c['good']}, discovered {c['discovered']}, "
           f"bad {c['bad']}, fall {c['fall']} in {summary.timings['total']:.1f} s")
-    print(f"results in {summary.out}: grasps.xml, grasps.npz, results.json, trajectories.npz, run.json")
+    print(f"results in {summary.out}: grasps.xml, grasps.h5, grasps.npz, results.json, trajectories.npz, run.json")
     return 0
 
 
