@@ -23,3 +23,26 @@ def data_path(*parts: str) -> Path:
 def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One PBSS cache for the whole session (decompositions and scenes are reused)."""
     return tmp_path_factory.mktemp("pbss_cache")
+
+
+# A minimal parallel-jaw hand in MJCF, for gripper-import tests: "<!--actuators-->" marks where
+# a test puts (or leaves out) its actuator.
+PARALLEL_JAW_MJCF = """<mujoco>
+  <worldbody>
+    <body name="palm">
+      <geom type="box" size="0.02 0.05 0.01"/>
+      <body name="left" pos="0 0.01 -0.04">
+        <joint name="left" type="slide" axis="0 1 0" range="0 0.04"/>
+        <geom type="box" size="0.01 0.004 0.025"/>
+      </body>
+      <body name="right" pos="0 -0.01 -0.04">
+        <joint name="right" type="slide" axis="0 -1 0" range="0 0.04"/>
+        <geom type="box" size="0.01 0.004 0.025"/>
+      </body>
+    </body>
+  </worldbody>
+  <tendon><fixed name="split"><joint joint="left" coef="0.5"/><joint joint="right" coef="0.5"/></fixed></tendon>
+  <equality><joint joint1="left" joint2="right"/></equality>
+  <!--actuators-->
+</mujoco>
+"""

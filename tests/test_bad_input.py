@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from conftest import PARALLEL_JAW_MJCF
 from pbss_engine.config import load_config
 from pbss_engine.errors import ConfigError, GripperError, MeshError
 from pbss_engine.gripper import load_gripper
@@ -413,7 +414,7 @@ def test_gripper_mjcf_includes_resolve_from_the_mjcf(tmp_path: Path, monkeypatch
         '<mujoco><actuator><position name="fingers" tendon="split" ctrlrange="0 0.04" kp="200"/>'
         "</actuator></mujoco>"
     )
-    (hands / "hand.xml").write_text(PARALLEL_JAW.replace("<!--include-->", '<include file="parts/actuators.xml"/>'))
+    (hands / "hand.xml").write_text(PARALLEL_JAW_MJCF.replace("<!--actuators-->", '<include file="parts/actuators.xml"/>'))
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
@@ -424,22 +425,3 @@ def test_gripper_mjcf_includes_resolve_from_the_mjcf(tmp_path: Path, monkeypatch
         load_gripper(str(hands / "hand.xml"))
 
 
-PARALLEL_JAW = """<mujoco>
-  <worldbody>
-    <body name="palm">
-      <geom type="box" size="0.02 0.05 0.01"/>
-      <body name="left" pos="0 0.01 -0.04">
-        <joint name="left" type="slide" axis="0 1 0" range="0 0.04"/>
-        <geom type="box" size="0.01 0.004 0.025"/>
-      </body>
-      <body name="right" pos="0 -0.01 -0.04">
-        <joint name="right" type="slide" axis="0 -1 0" range="0 0.04"/>
-        <geom type="box" size="0.01 0.004 0.025"/>
-      </body>
-    </body>
-  </worldbody>
-  <tendon><fixed name="split"><joint joint="left" coef="0.5"/><joint joint="right" coef="0.5"/></fixed></tendon>
-  <equality><joint joint1="left" joint2="right"/></equality>
-  <!--include-->
-</mujoco>
-"""

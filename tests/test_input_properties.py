@@ -20,6 +20,7 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
+from conftest import PARALLEL_JAW_MJCF
 from pbss_engine.config import RunConfig, from_dict, load_config
 from pbss_engine.errors import PbssError
 from pbss_engine.gripper import Gripper, load_gripper
@@ -225,25 +226,9 @@ def test_load_mesh_of_random_bytes(folder: Path, data: bytes, suffix: str,
 
 # -- gripper MJCF ---------------------------------------------------------------------------------
 
-HAND = """<mujoco>
-  <worldbody>
-    <body name="palm">
-      <geom type="box" size="0.02 0.05 0.01"/>
-      <body name="left" pos="0 0.01 -0.04">
-        <joint name="left" type="slide" axis="0 1 0" range="0 0.04"/>
-        <geom type="box" size="0.01 0.004 0.025"/>
-      </body>
-      <body name="right" pos="0 -0.01 -0.04">
-        <joint name="right" type="slide" axis="0 -1 0" range="0 0.04"/>
-        <geom type="box" size="0.01 0.004 0.025"/>
-      </body>
-    </body>
-  </worldbody>
-  <tendon><fixed name="split"><joint joint="left" coef="0.5"/><joint joint="right" coef="0.5"/></fixed></tendon>
-  <equality><joint joint1="left" joint2="right"/></equality>
-  <actuator><position name="fingers" tendon="split" ctrlrange="0 0.04" kp="200"/></actuator>
-</mujoco>
-"""
+HAND = PARALLEL_JAW_MJCF.replace(
+    "<!--actuators-->", '<actuator><position name="fingers" tendon="split" ctrlrange="0 0.04" kp="200"/></actuator>'
+)
 PIECES = ["<", ">", "/>", '"', "=", "<body>", "</body>", '<geom size="0"/>', '<joint type="hinge"/>',
           '<geom type="mesh" mesh="nope"/>', '<include file="nope.xml"/>', "nan", "-1", "0", "<actuator/>",
           '<motor joint="left"/>', "&", "<!--", "\x00", "\u00e9"]
