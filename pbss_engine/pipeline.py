@@ -317,6 +317,11 @@ class Prepared:
 def prepare(cfg: RunConfig, *, cache_dir: Path | None = None,
             inputs: tuple[Gripper, ObjectMesh] | None = None) -> Prepared:
     """Sample the candidates and build the scene (CoACD, cached) of one object."""
+    return _prepare(cfg, cache_dir, inputs)[0]
+
+
+def _prepare(cfg: RunConfig, cache_dir: Path | None,
+             inputs: tuple[Gripper, ObjectMesh] | None) -> tuple[Prepared, Scene]:
     gripper, obj = inputs or load_inputs(cfg)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -335,7 +340,7 @@ def prepare(cfg: RunConfig, *, cache_dir: Path | None = None,
     folder = Path(scene.xml_path).parent
     files = {p.name: p.read_bytes() for p in sorted(folder.iterdir())
              if p.is_file() and not p.name.startswith(".") and p.suffix != ".lock"}
-    return Prepared(
+    prep = Prepared(
         cfg=cfg,
         candidates=tuple(candidates),
         obj={"path": obj.path, "scale": obj.scale, "scale_reason": obj.scale_reason, "digest": obj.digest,
@@ -349,6 +354,7 @@ def prepare(cfg: RunConfig, *, cache_dir: Path | None = None,
         scene_files=files,
         timings=timings,
     )
+    return prep, scene
 
 
 def finished_digest(out: Path) -> str | None:
@@ -507,9 +513,8 @@ def run_pipeline(
     out = Path(out or cfg.out or default_out(cfg))
     inputs = load_inputs(cfg)  # bad input fails here, before --force touches anything
     folder = RunFolder(out, cfg, force=force)
-    prep = prepare(cfg, cache_dir=cache_dir, inputs=inputs)
+    prep, scene = _prepare(cfg, cache_dir, inputs)
     trajectories = folder.start(prep)
-    scene = load_scene(prep.scene_xml)
     candidates = list(prep.candidates)
     if observer is not None:
         observer.on_start(scene, candidates, cfg)

@@ -319,8 +319,9 @@ def prepare_scene(
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     xml_path = folder / "scene.xml"
+    # what CoACD took for these hulls, as a cached scene reports it (dec.seconds is only this call's)
     return Scene(model, str(xml_path), False, meta["hulls"], meta["mass_kg"], time.perf_counter() - t0,
-                 dec.seconds, dec.cached)
+                 float(meta["decomposition_seconds"]), dec.cached)
 
 
 def _cached_scene(folder: Path, t0: float) -> Scene:
