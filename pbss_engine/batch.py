@@ -184,7 +184,7 @@ def run_batch(
     trials = 0
     failures: dict[str, str] = {o.name: o.error for o in statuses.values() if o.status == "failed"}
 
-    jobs = list(prep_queue)
+    prepared: set[str] = set()  # objects prepared and not yet finished or failed
 
     def fail(job: _Job, message: str) -> None:
         job.failed = True
@@ -194,6 +194,7 @@ def run_batch(
         if job.prep is not None:
             executor.release(job.prep)
             job.prep, job.trajectories = None, []
+        prepared.discard(job.item.name)
 
     def report() -> None:
         if progress is None:
@@ -216,10 +217,12 @@ def run_batch(
         if st.status == "failed":
             failures[job.item.name] = st.error
         job.prep, job.trajectories = None, []
+        prepared.discard(job.item.name)
 
     def on_prepared(job: _Job, prep: Prepared) -> None:
         assert job.folder is not None
         job.prep = prep
+        prepared.add(job.item.name)
         job.trajectories = job.folder.start(prep)
         done_ids = {t.candidate_id for t in job.trajectories}
         job.resumed = len(done_ids)
@@ -249,7 +252,7 @@ def run_batch(
             # keep every preparation slot busy (CoACD overlaps simulation), but hold at most a few
             # prepared objects waiting for simulation: memory stays bounded, objects finish in order
             while (prep_queue and sum(1 for k, _, _ in inflight.values() if k == "prepare") < executor.prepare_slots
-                   and sum(1 for j in jobs if j.prep is not None) <= executor.prepare_slots + 1):
+                   and len(prepared) <= executor.prepare_slots + 1):
                 job = prep_queue.popleft()
                 try:
                     job.folder = RunFolder(out / job.item.name, job.cfg, force=force)
