@@ -13,8 +13,9 @@ A whole trial is an open-loop control sequence (ctrl, equality activation, mocap
 (:mod:`pbss_engine.sim`: MuJoCo's ``rollout`` on native threads, or MuJoCo Warp). The batch is
 rolled out in chunks of ``record_every`` steps so that fallen trials leave the batch; every chunk
 starts with a zero warm-start, which makes a trial's result independent of the batch and thread
-it runs in (``hst`` and ``hmt`` agree bit for bit; :meth:`TrialRunner.stepwise` steps the same
-trial in plain Python and agrees too).
+it runs in (``hst`` and ``hmt`` agree bit for bit; the plain-Python ``mj_step`` reference in
+``tests/reference_stepper.py`` steps the same trial and agrees too). The interactive viewer
+watches single trials through the same path (:meth:`TrialRunner.run_watched`).
 
 A trial whose simulation goes bad ends ``unstable``, with the reason in ``Trajectory.unstable``:
 a fault the engine reports (for MuJoCo a warning: NaN/Inf/huge qpos, qvel or qacc, after which
@@ -26,14 +27,12 @@ dropped: the trajectory ends at its last good record.
 
 from __future__ import annotations
 
-import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import mujoco
 import numpy as np
 
 from pbss_engine.errors import ConfigError
@@ -46,7 +45,7 @@ from pbss_engine.sim.interface import (
     Simulator,
     with_gravity,
 )
-from pbss_engine.sim.mujoco_backend import clear_warnings, warning_reason
+from pbss_engine.sim.mujoco_backend import warning_reason
 from pbss_engine.sim.protocol import MAX_OBJECT_SPEED, TrialProtocol, min_jerk
 from pbss_engine.transforms import Pose
 
@@ -191,7 +190,7 @@ class TrialRunner:
         self.nthread = max(1, int(nthread))
         # g_ref is aligned with the world: gravity directions in g_ref are world vectors
         self.gravity = np.array([np.asarray(g, float) / np.linalg.norm(g) * cfg.gravity_magnitude for g in cfg.gravity])
-        self.models = [with_gravity(self.model, g) for g in self.gravity]  # for replay and stepwise
+        self.models = [with_gravity(self.model, g) for g in self.gravity]  # for replay and the live views
         self.protocol = TrialProtocol(self.model, cfg)
         self.sim: Simulator = simulator or make_simulator(backend, self.model, nthread=self.nthread)
         self.nstate = self.protocol.nstate
@@ -230,7 +229,14 @@ class TrialRunner:
             out.extend(batch)
         return out
 
-    def _run_batch(self, jobs: list[tuple[Candidate, int]]) -> list[Trajectory]:
+    def _run_batch(
+        self,
+        jobs: list[tuple[Candidate, int]],
+        *,
+        watch: Callable[[int, np.ndarray, np.ndarray, np.ndarray], None] | None = None,
+    ) -> list[Trajectory]:
+        """watch(first_step, trial indices (m,), states (m, k, nstate), controls (m, k, ncontrol)):
+        sees every step of each chunk of the trials still running (see :meth:`run_watched`)."""
         c = self.cfg
         proto = self.protocol
         n = len(jobs)
@@ -259,7 +265,8 @@ class TrialRunner:
             idx = np.flatnonzero(alive)
             if idx.size == 0:
                 break
-            r = self.sim.rollout(states[idx], controls[idx, s0:s1], gravity[idx], every=c.qpos_every, first_step=s0)
+            every = c.qpos_every if watch is None else 1  # the same steps; only what comes back differs
+            r = self.sim.rollout(states[idx], controls[idx, s0:s1], gravity[idx], every=every, first_step=s0)
             st, sd = r.states, r.sensordata
             faults = proto.end_faults(states[idx], st[:, -1], sd[:, -1], s0, s1)
             faults = [engine or mine for engine, mine in zip(r.faults, faults, strict=True)]
@@ -269,6 +276,9 @@ class TrialRunner:
                     unstable[idx[j]] = faults[j]
                 alive[idx[~ok]] = False
                 idx, st, sd = idx[ok], st[ok], sd[ok]
+            if watch is not None:
+                watch(s0, idx, st, controls[idx, s0:s1])
+                st, sd = st[:, c.qpos_every - 1 :: c.qpos_every], sd[:, c.qpos_every - 1 :: c.qpos_every]
             states[idx] = st[:, -1]
             steps_done[idx] = s1
             frames = s0 // c.qpos_every + 1 + np.arange(st.shape[1])
@@ -307,97 +317,34 @@ class TrialRunner:
             )
         return out
 
-    # -- reference and real-time paths -------------------------------------------------------
+    # -- one trial, watched -----------------------------------------------------------------
 
-    def stepwise(
+    def run_watched(
         self,
         candidate: Candidate,
         gravity_id: int = 0,
         *,
-        on_step: Callable[[mujoco.MjModel, mujoco.MjData, int], bool | None] | None = None,
-        realtime: float = 0.0,
-    ) -> Trajectory:
-        """Step one trial in Python; ``on_step(model, data, step)`` sees every step.
+        on_chunk: Callable[[int, np.ndarray, np.ndarray], bool | None],
+    ) -> Trajectory | None:
+        """One trial stepped as :meth:`run` steps it (the same simulator, chunks and physics: the
+        trajectory is the batched path's, bit for bit), with ``on_chunk(first_step, states,
+        controls)`` seeing every chunk before it is recorded: states (k, nstate) the state after each
+        of the steps ``first_step + 1 … first_step + k``, controls (k, ncontrol) those steps' controls.
+        A chunk that went bad (the trial ends ``unstable``) is not shown. ``on_chunk`` may block (a
+        paused viewer); returning True aborts the trial, and then None is returned."""
 
-        realtime: > 0 paces the loop to that multiple of wall-clock time (1.0 = real time).
-        ``on_step`` returning True aborts the trial (e.g. "skip to the next candidate").
-        """
-        c = self.cfg
-        m = self.models[gravity_id]
-        d = mujoco.MjData(m)
-        state, anchor = self.initial_state(candidate)
-        ctl = self.control_sequence(candidate, anchor)
-        mujoco.mj_setState(m, d, state, STATE_SPEC)
-        nq = m.nq
-        poses, contacts, forces, qpos = [], [], [], [d.qpos.astype(np.float32).copy()]
-        release = None
-        fell = False
-        unstable = ""
-        step = 0
-        full = np.empty(self.nstate)
-        chunk_start, chunk_state = 0, state.copy()
-        t_wall = time.perf_counter()
-        bounds = {c.close_steps, *range(c.close_steps + c.record_every, c.nstep + 1, c.record_every)}
-        for step in range(1, c.nstep + 1):
-            if step - 1 == chunk_start:
-                clear_warnings(d)  # as each rollout call does
-            mujoco.mj_setState(m, d, ctl[step - 1], CONTROL_SPEC)
-            t_before = d.time
-            mujoco.mj_step(m, d)
-            # rollout sees a warning at the next step of its chunk, or at once when the data was reset
-            if (step not in bounds or d.time <= t_before) and (reason := warning_reason(d, step)):
-                unstable = reason
-                break
-            if step % c.qpos_every == 0:
-                qpos.append(d.qpos.astype(np.float32).copy())
-            if on_step is not None:
-                t_cb = time.perf_counter()
-                stop = on_step(m, d, step)
-                # time spent in the callback (a paused viewer) does not count towards the pace
-                t_wall += time.perf_counter() - t_cb
-                if stop:
-                    break
-            if realtime > 0:
-                ahead = d.time / realtime - (time.perf_counter() - t_wall)
-                if ahead > 0:
-                    time.sleep(ahead)
-            if step in bounds:
-                mujoco.mj_getState(m, d, full, STATE_SPEC)
-                fault = self.protocol.end_faults(chunk_state[None], full[None], d.sensordata[None], chunk_start, step)[0]
-                if fault:
-                    unstable = fault
-                    break
-                chunk_start, chunk_state = step, full.copy()
-                p = self.object_in_gref(full)
-                poses.append(p)
-                cn, fo = self.protocol.contacts(d.sensordata.copy())
-                contacts.append(cn)
-                forces.append(fo)
-                if release is None:
-                    release = p[:3].copy()
-                d.qacc_warmstart[:] = 0.0  # as every rollout chunk starts
-                if np.linalg.norm(p[:3] - release) > c.fall_distance:
-                    fell = True
-                    break
-        if unstable:  # the chunk that went bad is dropped, as in the batched path
-            fell, step = True, chunk_start
-            qpos = qpos[: chunk_start // c.qpos_every + 1]
-        dt = m.opt.timestep
-        r = len(poses)
-        return Trajectory(
-            candidate_id=candidate.id,
-            gravity_id=gravity_id,
-            mode=candidate.mode,
-            times=(c.close_steps + np.arange(r) * c.record_every) * dt,
-            poses=np.array(poses).reshape(r, 7),
-            contacts=np.array(contacts, np.int16).reshape(r, 3),
-            forces=np.array(forces).reshape(r, 3),
-            qpos=np.array(qpos, np.float32).reshape(-1, nq),
-            qpos_times=np.arange(len(qpos)) * c.qpos_every * dt,
-            fell=fell,
-            steps=step,
-            unstable=unstable,
-        )
+        def hook(first_step: int, idx: np.ndarray, states: np.ndarray, controls: np.ndarray) -> None:
+            if idx.size and on_chunk(first_step, states[0], controls[0]):
+                raise _Aborted
+
+        try:
+            return self._run_batch([(candidate, gravity_id)], watch=hook)[0]
+        except _Aborted:
+            return None
+
+
+class _Aborted(Exception):
+    """A watcher of :meth:`TrialRunner.run_watched` stopped the trial."""
 
 
 class RunnerCache:

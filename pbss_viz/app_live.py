@@ -98,7 +98,8 @@ class LiveSession:
         self.controller = Controller(ids, paused=True, speed=speed)
         chosen = [cands[i] for i in ids]
         self.session = InteractiveSession(source.scene, self.trial, source.index.metric, chosen,
-                                          self.controller, view=self.view)  # type: ignore[arg-type]
+                                          self.controller, view=self.view,  # type: ignore[arg-type]
+                                          backend=source.cfg.physics_backend)
         self.error: str | None = None
         self.finished = False
         self.saved = 0

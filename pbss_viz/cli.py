@@ -423,11 +423,12 @@ def cmd_interactive(args: argparse.Namespace) -> int:
 
     replay = load_replay(args.run_dir, metric=_metric(args, args.run_dir))
     cands = _select_candidates(replay, args.candidates)
-    return _interactive(replay.scene, replay.config.trial, replay.metric, cands, args)
+    return _interactive(replay.scene, replay.config.trial, replay.metric, cands, args,
+                        backend=replay.config.physics_backend)
 
 
 def _interactive(scene: Any, trial_cfg: Any, metric: Any, candidates: Sequence[Any], args: argparse.Namespace, *,
-                 on_candidate: Any = None) -> int:
+                 on_candidate: Any = None, backend: str = "mujoco") -> int:
     from pbss_viz.interactive import start_session
 
     _exit_on_sigterm()
@@ -435,7 +436,8 @@ def _interactive(scene: Any, trial_cfg: Any, metric: Any, candidates: Sequence[A
         raise InputError(f"--wait-timeout must be >= 0 seconds, got {args.wait_timeout}")
     wait = 0.0 if args.no_wait else (math.inf if args.wait_timeout is None else args.wait_timeout)
     session, hub = start_session(scene, trial_cfg, metric, candidates, port=args.port,
-                                 start_paused=args.start_paused, speed=args.speed, wait_for_viewer=wait)
+                                 start_paused=args.start_paused, speed=args.speed, wait_for_viewer=wait,
+                                 backend=backend)
 
     def report(rec: dict[str, Any]) -> None:
         score = "" if rec["score"] is None else f" {rec['score']:.3f}"
@@ -584,7 +586,7 @@ def run_interactive(args: argparse.Namespace, cfg: Any) -> int:
     t_sim = time.perf_counter()
     rc = 0
     if todo:
-        rc = _interactive(scene, cfg.trial, cfg.metric, todo, args, on_candidate=keep)
+        rc = _interactive(scene, cfg.trial, cfg.metric, todo, args, on_candidate=keep, backend=cfg.physics_backend)
     summary, _ = folder.finish(prep, trajectories, simulation_s=time.perf_counter() - t_sim, workers=1,
                                resumed=resumed, t_start=t_start, reporter=reporter)
     if observer is not None:

@@ -13,9 +13,12 @@ server here (``127.0.0.1`` only, a free port by default) serves the page, meshca
 the viewer's websocket (``/ws``, meshcat's msgpack commands) and a small JSON API
 (``GET /api/state``, ``POST /api/control``).
 
-Trials run through :meth:`pbss_engine.trial.TrialRunner.stepwise` (the same physics as the batched
-path); each finished trial is scored with :func:`pbss_engine.metric.score_poses` and the object
-turns its outcome's colour. A candidate whose every gravity direction ran to its end (not skipped,
+Trials run through the simulator interface as every run's do (:meth:`pbss_engine.trial.TrialRunner.run_watched`:
+the same chunks, physics backend and trajectories, bit for bit); the states of each chunk's steps are
+then played back at the asked pace, one gate per step (so pause, step N, skip and jump act between
+two physics steps), the view rebuilt from the state (``mj_forward``: poses, contacts, forces). Each
+finished trial is scored with :func:`pbss_engine.metric.score_poses` and the object turns its
+outcome's colour. A candidate whose every gravity direction ran to its end (not skipped,
 not cut short by a jump) is handed to ``on_candidate`` with its trajectories: ``pbss run --mode
 interactive`` saves them as a normal run folder.
 
@@ -44,6 +47,7 @@ from pbss_engine.errors import InputError, MissingDependencyError
 from pbss_engine.metric import MetricConfig, score_poses
 from pbss_engine.sampling import Candidate
 from pbss_engine.scene import Scene
+from pbss_engine.sim.interface import CONTROL_SPEC, STATE_SPEC, PhysicsBackend
 from pbss_engine.transforms import Pose
 from pbss_engine.trial import Trajectory, TrialConfig, TrialRunner
 from pbss_viz.geometry import VISUAL_GROUPS, scene_meshes, viewed_bodies
@@ -393,14 +397,16 @@ class InteractiveSession:
     view: MeshcatScene | None = None
     on_trial: Callable[[dict[str, Any]], None] | None = None
     on_candidate: Callable[[Candidate, list[Trajectory]], None] | None = None
+    backend: PhysicsBackend | str = PhysicsBackend.MUJOCO  # the physics engine, as a run's physics_backend
 
     def run(self, *, linger: float = 0.0) -> list[dict[str, Any]]:
         """Every candidate (and gravity direction) in turn; ``linger`` s after the last one for a
         jump. Returns one record per trial: id, gravity id, outcome (or "skipped"), score.
         ``on_candidate(candidate, trajectories)`` sees each candidate whose every gravity direction
         ran to its end (again after a jump back to it)."""
-        runner = TrialRunner(self.scene, self.trial_cfg, nthread=1)
+        runner = TrialRunner(self.scene, self.trial_cfg, nthread=1, backend=self.backend)
         dt = float(self.scene.model.opt.timestep)
+        shown = mujoco.MjData(runner.model)
         i = 0
         n = len(self.candidates)
         while 0 <= i < n and not self.controller.quit_requested:
@@ -416,27 +422,31 @@ class InteractiveSession:
                     self.view.colour(None)
                     self._show_initial(runner, cand)
 
-                def on_step(m: mujoco.MjModel, d: mujoco.MjData, step: int, pace: dict[str, float] = pace) -> bool:
-                    if self.controller.gate() == "abort":
-                        return True
+                def on_chunk(first_step: int, states: np.ndarray, controls: np.ndarray, g: int = g,
+                             pace: dict[str, float] = pace) -> bool:
+                    """Play one simulated chunk back step by step: gate, pace, show."""
                     c = self.controller
-                    speed = c.speed
-                    if c.version != pace["version"] or c.paused:
-                        pace.update(version=c.version, wall=time.perf_counter(), sim=d.time)
-                    elif speed > 0:
-                        ahead = (d.time - pace["sim"]) / speed - (time.perf_counter() - pace["wall"])
-                        if ahead > 0:
-                            time.sleep(ahead)
-                    every = max(1, round(speed / (FPS * dt)))
-                    if self.view is not None and (c.paused or step % every == 0):
-                        self.view.pose(d)
-                    if step % 10 == 0 or c.paused:
-                        c.update(step=step, sim_time=float(d.time))
+                    for j in range(len(states)):
+                        if c.gate() == "abort":
+                            return True
+                        step, t = first_step + j + 1, float(states[j, 0])
+                        speed = c.speed
+                        if c.version != pace["version"] or c.paused:
+                            pace.update(version=c.version, wall=time.perf_counter(), sim=t)
+                        elif speed > 0:
+                            ahead = (t - pace["sim"]) / speed - (time.perf_counter() - pace["wall"])
+                            if ahead > 0:
+                                time.sleep(ahead)
+                        every = max(1, round(speed / (FPS * dt)))
+                        if self.view is not None and (c.paused or step % every == 0):
+                            self.view.pose(_data_at(runner.models[g], shown, states[j], controls[j]))
+                        if step % 10 == 0 or c.paused:
+                            c.update(step=step, sim_time=t)
                     return False
 
-                traj = runner.stepwise(cand, g, on_step=on_step, realtime=0.0)
+                traj = runner.run_watched(cand, g, on_chunk=on_chunk)
                 skip, jump, quit_ = self.controller.take_abort()
-                if skip or jump is not None or quit_:
+                if traj is None or skip or jump is not None or quit_:
                     rec = {"id": cand.id, "gravity_id": g, "outcome": "skipped", "score": None, "color": "#888888"}
                 else:
                     s = score_poses(traj.poses, traj.fell, self.metric, unstable=bool(traj.unstable))
@@ -474,8 +484,6 @@ class InteractiveSession:
 
 
 def _initial_data(runner: TrialRunner, cand: Candidate) -> mujoco.MjData:
-    from pbss_engine.trial import STATE_SPEC
-
     state, _ = runner.initial_state(cand)
     d = mujoco.MjData(runner.model)
     mujoco.mj_setState(runner.model, d, state, STATE_SPEC)
@@ -483,13 +491,25 @@ def _initial_data(runner: TrialRunner, cand: Candidate) -> mujoco.MjData:
     return d
 
 
+def _data_at(model: mujoco.MjModel, data: mujoco.MjData, state: np.ndarray, control: np.ndarray) -> mujoco.MjData:
+    """``data`` at a recorded state (after a step) with that step's controls: poses, contacts and
+    constraint forces by ``mj_forward`` (from a zero warm-start, so a frame shows the same whenever
+    it is drawn)."""
+    mujoco.mj_setState(model, data, state, STATE_SPEC)
+    mujoco.mj_setState(model, data, control, CONTROL_SPEC)
+    data.qacc_warmstart[:] = 0.0
+    mujoco.mj_forward(model, data)
+    return data
+
+
 def start_session(scene: Scene, trial_cfg: TrialConfig, metric: MetricConfig, candidates: Sequence[Candidate], *,
                   port: int = 0, start_paused: bool = False, speed: float = 1.0,
-                  wait_for_viewer: float | None = math.inf) -> tuple[InteractiveSession, Hub]:
+                  wait_for_viewer: float | None = math.inf,
+                  backend: PhysicsBackend | str = PhysicsBackend.MUJOCO) -> tuple[InteractiveSession, Hub]:
     """A session and its running web server (``hub.url``); call ``session.run()`` then ``hub.close()``.
 
     wait_for_viewer: seconds to hold before the first step until the page's viewer connects
-    (``math.inf``: until one does; 0 or None: start at once)."""
+    (``math.inf``: until one does; 0 or None: start at once). backend: the physics engine."""
     if not candidates:
         raise InputError("no candidates to run interactively: check the object or --candidates")
     wait = float(wait_for_viewer or 0.0)
@@ -501,4 +521,4 @@ def start_session(scene: Scene, trial_cfg: TrialConfig, metric: MetricConfig, ca
     d = mujoco.MjData(scene.model)
     mujoco.mj_kinematics(scene.model, d)
     view = MeshcatScene(hub, scene, d.xpos[scene.ids.g_ref_body].copy())  # centred on g_ref at rest
-    return InteractiveSession(scene, trial_cfg, metric, candidates, controller, view), hub
+    return InteractiveSession(scene, trial_cfg, metric, candidates, controller, view, backend=backend), hub

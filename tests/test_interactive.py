@@ -193,3 +193,64 @@ def test_interactive_wait_timeout_starts_without_a_browser(runs: dict[str, Path]
     assert time.monotonic() - t0 > 1.5
     r = pbss("interactive", str(runs["run"]), "--no-browser", "--wait-timeout", "-1")
     assert r.returncode == 2 and "--wait-timeout must be >= 0" in r.stderr
+
+
+class _Frames:
+    """A view that keeps what it is shown: (time, qpos) of every pose update."""
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[float, Any]] = []
+
+    def pose(self, d: Any) -> None:
+        self.frames.append((float(d.time), d.qpos.copy()))
+
+    def colour(self, rgb: Any) -> None:
+        return
+
+
+def test_session_runs_the_batched_physics_and_shows_its_states(runs: dict[str, Path]) -> None:
+    """The interactive path steps trials through the simulator as a run does: the trajectories it
+    hands over are the batched ones bit for bit, and the view shows the simulated state of a step
+    (the reference stepper's, after that step), one step per press while paused."""
+    import numpy as np
+    from reference_stepper import stepwise
+
+    from pbss_engine.errors import ConfigError
+    from pbss_engine.trial import TrialRunner
+    from pbss_viz.interactive import Controller, InteractiveSession
+    from pbss_viz.replay import load_replay
+
+    replay = load_replay(runs["run"])
+    cands = replay.candidates[:2]
+    batched = TrialRunner(replay.scene, replay.config.trial).run(cands)
+    kept: list[Any] = []
+    c = Controller([x.id for x in cands], paused=True)
+    view = _Frames()
+    s = InteractiveSession(replay.scene, replay.config.trial, replay.metric, cands, c, view=view,  # type: ignore[arg-type]
+                           on_candidate=lambda cand, trajs: kept.extend(trajs))
+    th = threading.Thread(target=s.run, daemon=True)
+    th.start()
+    c.control("step", steps=3)
+    deadline = time.monotonic() + 30
+    while len(view.frames) < 4 and time.monotonic() < deadline:  # the initial pose, then one per step
+        time.sleep(0.05)
+    time.sleep(0.3)
+    assert len(view.frames) == 4 and c.snapshot()["step"] == 3  # three presses, three steps: no more
+    ref: list[Any] = []
+    stepwise(TrialRunner(replay.scene, replay.config.trial), cands[0],
+             on_step=lambda m, d, step: ref.append((float(d.time), d.qpos.copy())) if step <= 3 else True)
+    for (t, q), (rt, rq) in zip(view.frames[1:], ref, strict=True):
+        assert t == rt
+        np.testing.assert_array_equal(q, rq)
+    c.control("speed", speed=50.0)
+    c.control("resume")
+    th.join(60)
+    assert not th.is_alive() and [t.candidate_id for t in kept] == [x.id for x in cands]
+    for a, b in zip(kept, batched, strict=True):
+        assert (a.fell, a.steps, a.unstable) == (b.fell, b.steps, b.unstable)
+        for f in ("times", "poses", "contacts", "forces", "qpos", "qpos_times"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    # the physics backend is the session's choice (an unknown one is refused, naming the choices)
+    with pytest.raises(ConfigError, match="unknown physics backend 'nope': use one of mujoco, warp"):
+        InteractiveSession(replay.scene, replay.config.trial, replay.metric, cands, Controller(["x"]),
+                           backend="nope").run()

@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 import trimesh
+from reference_stepper import stepwise
 
 from pbss_engine.gripper import gripper_names, load_gripper
 from pbss_engine.mesh import object_from_trimesh
@@ -73,5 +74,5 @@ def test_grip_does_not_sink_into_the_object(cache_dir: Path) -> None:
         for i in range(d.ncon):
             deepest[0] = min(deepest[0], d.contact[i].dist)
 
-    runner.stepwise(centred(), on_step=on_step)
+    stepwise(runner, centred(), on_step=on_step)
     assert -deepest[0] < 0.0005  # < 0.5 mm under a 70 N grip

@@ -5,9 +5,11 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 import trimesh
+from reference_stepper import stepwise
 
 from pbss_engine.gripper import load_gripper
 from pbss_engine.mesh import object_from_trimesh
@@ -15,7 +17,7 @@ from pbss_engine.metric import MetricConfig, Outcome, score_poses
 from pbss_engine.sampling import Candidate
 from pbss_engine.scene import PhysicsConfig, prepare_scene
 from pbss_engine.transforms import Pose, axis_angle_quat
-from pbss_engine.trial import GRAVITY_SETS, TrialConfig, TrialRunner
+from pbss_engine.trial import GRAVITY_SETS, STATE_SPEC, Trajectory, TrialConfig, TrialRunner
 
 BOX = object_from_trimesh(trimesh.creation.box((0.04, 0.04, 0.04)), name="box40")
 
@@ -62,11 +64,76 @@ def test_rollout_matches_python_reference(franka_box) -> None:  # type: ignore[n
     cs = [cand("a"), cand("b", (0.0, 0.004, 0.005), axis_angle_quat([0, 0, 1], 0.3)), cand("c", (0.0, 0.0, -0.06))]
     fast = runner.run(cs)
     for c, f in zip(cs, fast, strict=True):
-        ref = runner.stepwise(c)
-        assert ref.fell == f.fell and ref.steps == f.steps
-        np.testing.assert_array_equal(ref.poses, f.poses)
-        np.testing.assert_array_equal(ref.qpos, f.qpos)
-        np.testing.assert_array_equal(ref.contacts, f.contacts)
+        same(stepwise(runner, c), f)
+    assert fast[2].fell and not fast[0].fell  # both ways of ending a trial are compared
+
+
+def same(a: Trajectory, b: Trajectory) -> None:
+    assert (a.candidate_id, a.gravity_id, a.mode, a.fell, a.steps, a.unstable) == \
+        (b.candidate_id, b.gravity_id, b.mode, b.fell, b.steps, b.unstable)
+    for f in ("times", "poses", "contacts", "forces", "qpos", "qpos_times"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+def watched(runner: TrialRunner, c: Candidate, g: int) -> tuple[Trajectory | None, list[tuple[int, np.ndarray, np.ndarray]]]:
+    """run_watched's trajectory and what its watcher saw: (first step, states, controls) per chunk."""
+    chunks: list[tuple[int, np.ndarray, np.ndarray]] = []
+
+    def keep(s0: int, states: np.ndarray, controls: np.ndarray) -> None:
+        chunks.append((s0, states.copy(), controls.copy()))
+
+    return runner.run_watched(c, g, on_chunk=keep), chunks
+
+
+def reference_states(runner: TrialRunner, c: Candidate, g: int) -> np.ndarray:
+    """(steps, nstate) the reference stepper's state after every step."""
+    out: list[np.ndarray] = []
+
+    def grab(m: mujoco.MjModel, d: mujoco.MjData, step: int) -> None:
+        full = np.empty(runner.nstate)
+        mujoco.mj_getState(m, d, full, STATE_SPEC)
+        out.append(full)
+
+    stepwise(runner, c, g, on_step=grab)
+    return np.array(out)
+
+
+def test_a_watched_trial_is_the_batched_one_and_shows_every_step(franka_box) -> None:  # type: ignore[no-untyped-def]
+    """run_watched (the interactive viewer's path) records what run records, and the states it
+    shows are the reference stepper's after every step, bit for bit."""
+    cfg = TrialConfig(gravity=GRAVITY_SETS["six"][:2])
+    runner = TrialRunner(franka_box, cfg)
+    cs = [cand("a", (0.0, 0.003, 0.002)), cand("low", (0.0, 0.0, -0.06))]
+    batched = runner.run(cs)
+    for k, (c, g) in enumerate((c, g) for c in cs for g in range(2)):
+        t, chunks = watched(runner, c, g)
+        assert t is not None
+        same(t, batched[k])
+        firsts = [s0 for s0, _, _ in chunks]
+        assert firsts == [0, cfg.close_steps, *range(cfg.close_steps + cfg.record_every, t.steps, cfg.record_every)]
+        shown = np.concatenate([st for _, st, _ in chunks])
+        assert len(shown) == t.steps and (np.diff(shown[:, 0]) > 0).all()  # every step once, in order
+        _, anchor = runner.initial_state(c)
+        np.testing.assert_array_equal(np.concatenate([ct for _, _, ct in chunks]),
+                                      runner.control_sequence(c, anchor)[: t.steps])
+        np.testing.assert_array_equal(shown, reference_states(runner, c, g)[: t.steps])
+    assert batched[2].fell and not batched[0].fell
+
+
+def test_a_watcher_can_stop_a_trial(franka_box) -> None:  # type: ignore[no-untyped-def]
+    runner = TrialRunner(franka_box, TrialConfig())
+    seen: list[int] = []
+
+    def stop_in_the_lift(s0: int, states: np.ndarray, controls: np.ndarray) -> bool:
+        seen.append(s0)
+        return s0 > TrialConfig().close_steps
+
+    assert runner.run_watched(cand("a"), on_chunk=stop_in_the_lift) is None
+    assert seen == [0, 100, 150]
+    # the runner is not left half-way: the next trial is the batched one
+    t = runner.run_watched(cand("a"), on_chunk=lambda *a: False)
+    assert t is not None
+    same(t, runner.run([cand("a")])[0])
 
 
 def test_threads_and_batching_do_not_change_results(franka_box) -> None:  # type: ignore[no-untyped-def]

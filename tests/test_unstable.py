@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from reference_stepper import stepwise
 
 from pbss_engine.gripper import load_gripper
 from pbss_engine.mesh import object_from_trimesh
@@ -65,7 +66,13 @@ def test_injected_nan_is_unstable_and_leaves_batch_mates_alone(normal: Scene) ->
     many = Injecting(normal, TrialConfig(batch_size=4), nthread=2).run(cs)
     for a, b, c in zip(one, many, cs, strict=True):
         same(a, b)  # hst == hmt
-        same(a, runner.stepwise(c))  # the Python path sees the same
+        same(a, stepwise(runner, c))  # the Python path sees the same
+        shown: list[int] = []
+        w = runner.run_watched(c, on_chunk=lambda s0, st, ct: shown.append(s0))  # noqa: B023 - called at once
+        assert w is not None
+        same(a, w)  # the interactive viewer's path too
+        tc = TrialConfig()  # the chunks that ran to their end are shown, the one that went bad is not
+        assert shown == ([0] if a.steps else []) + list(range(tc.close_steps, a.steps, tc.record_every))
     good, nanvel, nanctrl, good2 = one
     assert nanvel.unstable.startswith("NaN, Inf or huge value in qvel") and "mjWARN_BADQVEL" in nanvel.unstable
     assert nanvel.unstable.endswith("at step 1")
@@ -90,7 +97,7 @@ def test_stiff_light_object_blows_up(cache_dir: Path) -> None:
     t = runner.run([cand("c")])[0]
     assert "mjWARN_BADQACC" in t.unstable and "reset" in t.unstable, t.unstable
     assert t.fell and t.steps == 0
-    same(t, runner.stepwise(cand("c")))
+    same(t, stepwise(runner, cand("c")))
 
 
 def test_exploding_contact_is_caught_by_the_speed_check(cache_dir: Path) -> None:
@@ -102,7 +109,7 @@ def test_exploding_contact_is_caught_by_the_speed_check(cache_dir: Path) -> None
     assert t.unstable.startswith("object moved") and f"faster than {MAX_OBJECT_SPEED:g} m/s" in t.unstable
     moved = float(t.unstable.split()[2])
     assert moved > MAX_OBJECT_SPEED * TrialConfig().record_every * scene.model.opt.timestep
-    same(t, runner.stepwise(cand("c")))
+    same(t, stepwise(runner, cand("c")))
 
 
 def test_rescoring_keeps_unstable_trials_unstable(normal: Scene, tmp_path: Path) -> None:

@@ -4,10 +4,10 @@
 qpos, qvel or qacc — after which MuJoCo resets the data to qpos0 —, NaN controls, a full contact
 or constraint buffer) and repeats its last state for the rest of the call, clearing the warning
 counters at the start of each call. A trial whose sim time does not advance at every step of the
-chunk is therefore faulted, and its chunk is re-stepped in Python to name the warning. A warning
-raised by the very last step of a chunk that neither resets nor recurs in the next chunk goes
-unseen (a single step with zeroed controls or a missing contact); the plain-Python stepper
-(:meth:`pbss_engine.trial.TrialRunner.stepwise`) sees exactly what this path sees.
+chunk is therefore faulted, and (only then) that one chunk is re-stepped in Python to name the
+warning. A warning raised by the very last step of a chunk that neither resets nor recurs in the
+next chunk goes unseen (a single step with zeroed controls or a missing contact); the tests'
+plain-Python reference stepper (``tests/reference_stepper.py``) sees exactly what this path sees.
 """
 
 from __future__ import annotations
