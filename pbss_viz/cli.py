@@ -8,11 +8,12 @@ meshcat, foxglove) happen inside the handlers, so ``pbss --help`` stays fast.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 import time
 import webbrowser
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -257,7 +258,20 @@ def _gl_subprocess(argv: Sequence[str]) -> int:
     env = dict(os.environ)
     env["MUJOCO_GL"] = env.get("MUJOCO_GL") or "egl"
     env[_CHILD] = "1"
-    return subprocess.call([sys.executable, "-m", "pbss_engine.cli", *argv], env=env)
+    child = subprocess.Popen([sys.executable, "-m", "pbss_engine.cli", *argv], env=env)
+    try:
+        return child.wait()
+    except KeyboardInterrupt as e:
+        # the child stops as it would by itself (its finished files kept, one line said) and its exit
+        # status is ours. Ctrl-C reached it too (one process group); a SIGTERM to this process is passed on.
+        if type(e) is not KeyboardInterrupt:
+            child.terminate()
+        try:
+            return child.wait(30)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+            raise e from None
 
 
 _CHILD = "PBSS_VIZ_GL_CHILD"
@@ -277,11 +291,27 @@ def _clip_per_trial(replay: Any, trials: Sequence[Any], folder: Path, *, cfg: An
     from pbss_engine.progress import task
     from pbss_viz.render import write_clip
 
-    with task(reporter, f"rendering one clip per trial into {folder}", total=len(trials), unit="clips") as progress:
+    done: list[Path] = []
+    with _stop_rendering(done), \
+            task(reporter, f"rendering one clip per trial into {folder}", total=len(trials), unit="clips") as progress:
         for i, t in enumerate(trials):
-            write_clip(replay.scene, [t], folder / f"{t.candidate.id}_g{t.trajectory.gravity_id}.mp4", cfg=cfg)
+            path = folder / f"{t.candidate.id}_g{t.trajectory.gravity_id}.mp4"
+            write_clip(replay.scene, [t], path, cfg=cfg)
+            done.append(path)
             progress.update(i + 1)
     print(f"{len(trials)} clips in {time.perf_counter() - t0:.1f} s -> {folder}")
+
+
+@contextlib.contextmanager
+def _stop_rendering(done: list[Path]) -> Iterator[None]:
+    """Ctrl-C or SIGTERM while rendering: the files in ``done`` (finished) stay, the unfinished one is
+    removed by its writer, and ``pbss`` says so in one line (exit 130 or 143)."""
+    try:
+        yield
+    except KeyboardInterrupt as e:  # SIGTERM arrives as pbss_engine.cli.Terminated, a KeyboardInterrupt
+        kept = ("no file was finished" if not done else f"kept the finished {done[0]}" if len(done) == 1
+                else f"kept the {len(done)} finished files {done[0]} … {done[-1].name}")
+        raise type(e)(f"rendering stopped: {kept}; the unfinished one was removed") from None
 
 
 def cmd_video(args: argparse.Namespace) -> int:
@@ -310,6 +340,7 @@ def cmd_video(args: argparse.Namespace) -> int:
     reporter = _reporter(args)
     cfg = replace(cfg, speed=cfg.speed / args.slow_motion)
     t0 = time.perf_counter()
+    done: list[Path] = []  # the files finished so far (kept when rendering is stopped)
     if args.per_trial is not None:
         _clip_per_trial(replay, trials, args.per_trial, cfg=cfg, reporter=reporter, t0=t0)
         return 0
@@ -317,9 +348,10 @@ def cmd_video(args: argparse.Namespace) -> int:
         cols = args.grid or math.ceil(math.sqrt(len(trials)))
         cols, per_page = capped_grid(len(trials), cols, cfg.width, cfg.height)
         groups = [trials[i : i + per_page] for i in range(0, len(trials), per_page)]
-        for path, group in zip(page_paths(args.png, len(groups)), groups, strict=True):
-            out = write_still(replay.scene, group, path, cfg=cfg, cols=cols, at=args.at)
-            print(f"{len(group)} trial(s) -> {out}")
+        with _stop_rendering(done):
+            for path, group in zip(page_paths(args.png, len(groups)), groups, strict=True):
+                done.append(write_still(replay.scene, group, path, cfg=cfg, cols=cols, at=args.at))
+                print(f"{len(group)} trial(s) -> {done[-1]}", flush=True)
         return 0
     label = args.trials if args.trials in ("all", "good", "failed", "discovered") else "trials"
     out = args.out or Path(args.run_dir) / "viz" / f"{label}{'-grid' if args.grid else ''}.mp4"
@@ -328,9 +360,12 @@ def cmd_video(args: argparse.Namespace) -> int:
     else:  # a grid larger than 4K is split into pages (players refuse larger frames)
         cols, per_page = capped_grid(len(trials), args.grid, cfg.width, cfg.height)
         groups = [trials[i : i + per_page] for i in range(0, len(trials), per_page)]
-    for path, group in zip(page_paths(out, len(groups)), groups, strict=True):
-        n = write_clip(replay.scene, group, path, cfg=cfg, cols=cols, reporter=reporter)
-        print(f"{len(group)} trial(s), {n} frames ({n / cfg.fps:.1f} s) in {time.perf_counter() - t0:.1f} s -> {path}")
+    with _stop_rendering(done):
+        for path, group in zip(page_paths(out, len(groups)), groups, strict=True):
+            n = write_clip(replay.scene, group, path, cfg=cfg, cols=cols, reporter=reporter)
+            done.append(path)
+            print(f"{len(group)} trial(s), {n} frames ({n / cfg.fps:.1f} s) in {time.perf_counter() - t0:.1f} s -> {path}",
+                  flush=True)
     return 0
 
 
@@ -362,8 +397,10 @@ def _video_preset(args: argparse.Namespace, replay: Any, trials: Sequence[Any]) 
     else:
         folder, name = Path(target or Path(args.run_dir) / "viz" / "media"), f"{label}-{preset.name}"
     t0 = time.perf_counter()
-    files = render_pages(replay, cells, folder, name=name, kind=kind, preset=preset, slow_motion=args.slow_motion,
-                         at=args.at)
+    done: list[Path] = []
+    with _stop_rendering(done):
+        files = render_pages(replay, cells, folder, name=name, kind=kind, preset=preset, slow_motion=args.slow_motion,
+                             at=args.at, on_file=done.append)
     print(f"{len(cells)} candidate(s) ({len(trials)} trial(s) selected) on {len(files)} page(s) in "
           f"{time.perf_counter() - t0:.1f} s -> " + ", ".join(str(f) for f in files))
     return 0
@@ -491,6 +528,8 @@ class VideoObserver:
         argv += ["--quiet"] if self.quiet else []
         if _needs_gl_child():  # mujoco is loaded without an offscreen backend: render in a child
             rc = _gl_subprocess(argv)
+            if rc in (130, 143):  # stopped by Ctrl-C or SIGTERM: the child said what it kept
+                raise SystemExit(rc)
             if rc:
                 raise InputError(f"--video: rendering the clips failed (exit {rc}); see the message above")
             return

@@ -45,7 +45,15 @@ from pbss_engine.errors import InputError, PbssError
 from pbss_engine.metric import MetricConfig
 from pbss_viz.geometry import VISUAL_GROUPS, viewed_bodies
 from pbss_viz.palette import outcome_rgb
-from pbss_viz.render import FLOOR_GEOM, GL_HELP, RenderConfig, TrialRenderer, VideoWriter, offscreen_ready
+from pbss_viz.render import (
+    FLOOR_GEOM,
+    GL_HELP,
+    RenderConfig,
+    TrialRenderer,
+    VideoWriter,
+    offscreen_ready,
+    write_png,
+)
 from pbss_viz.replay import RunReplay, TrialView, load_replay
 
 MAX_FRAME = (3840, 2160)  # px: no clip or still is ever larger (4K UHD; players refuse much larger frames)
@@ -507,9 +515,11 @@ def _check(cells: Sequence[TrialView]) -> None:
 
 def render_pages(replay: RunReplay, cells: Sequence[TrialView], out_dir: Path, *, name: str, kind: Kind = "clip",
                  preset: MediaPreset, slow_motion: float = 1.0, at: float | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> list[Path]:
+                 progress: Callable[[int, int], None] | None = None,
+                 on_file: Callable[[Path], None] | None = None) -> list[Path]:
     """Write ``cells`` (one trial each) as pages of ``preset``'s grid to ``out_dir``: ``<name>.mp4``
-    (``.png``), or ``<name>-p01.mp4``, … when they need several pages. Returns the files written."""
+    (``.png``), or ``<name>-p01.mp4``, … when they need several pages. Returns the files written;
+    ``on_file(path)`` sees each as soon as it is whole (an interrupted page leaves no file)."""
     _check_options(kind, slow_motion)
     _check(cells)
     layout = plan_layout(len(cells), preset)
@@ -530,14 +540,14 @@ def render_pages(replay: RunReplay, cells: Sequence[TrialView], out_dir: Path, *
             page = np.full((layout.height, layout.width, 3), 255, np.uint8)
             slots = [(i // layout.cols * ch, i % layout.cols * cw) for i in range(len(group))]
             if kind == "still":
-                import imageio.v2 as imageio
-
                 for (y, x), trial in zip(slots, group, strict=True):
                     page[y : y + ch, x : x + cw] = pr.cell(trial, at)
                     done += 1
                     if progress is not None:
                         progress(done, total)
-                imageio.imwrite(str(path), page)
+                write_png(path, page)
+                if on_file is not None:
+                    on_file(path)
                 continue
             n = clip_frames(group, preset, slow_motion)
             final = [False] * len(group)  # the cell shows its trial's last state already
@@ -555,6 +565,8 @@ def render_pages(replay: RunReplay, cells: Sequence[TrialView], out_dir: Path, *
                     done += 1
                     if progress is not None:
                         progress(done, total)
+            if on_file is not None:
+                on_file(path)
     finally:
         pr.close()
     return paths

@@ -13,8 +13,11 @@ score. Clips are H.264 (libx264, yuv420p, faststart) through imageio-ffmpeg, so 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import signal
+import threading
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +27,7 @@ import mujoco
 import numpy as np
 
 from pbss_engine.errors import InputError, MissingDependencyError, PbssError
+from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.progress import Reporter, task
 from pbss_engine.scene import Scene
 from pbss_viz.palette import NEUTRAL, outcome_rgb
@@ -110,6 +114,28 @@ def render_model(scene: Scene, *, zoom: float = 1.0, floor: bool = False) -> muj
     return m
 
 
+@contextlib.contextmanager
+def _uninterrupted() -> Iterator[None]:
+    """Ctrl-C and SIGTERM wait for the end of the block (in the main thread, where Python runs
+    signal handlers): a signal that arrives meanwhile is raised again when the block is done."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+
+    def hold(signum: int, frame: object) -> None:
+        pending.append(signum)
+
+    saved = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+        if pending:
+            signal.raise_signal(pending[0])  # the command's own handler runs now
+
+
 class TrialRenderer:
     """Renders decorated frames of saved trials. Use as a context manager (frees the GL context)."""
 
@@ -131,7 +157,8 @@ class TrialRenderer:
         self.camera: str | mujoco.MjvCamera = self.cfg.camera  # a scene camera's name, or a free camera
 
     def close(self) -> None:
-        self.renderer.close()
+        with _uninterrupted():  # a GL context freed half-way fails again when collected, noisily
+            self.renderer.close()
 
     def __enter__(self) -> TrialRenderer:
         return self
@@ -237,7 +264,13 @@ def grid(images: Sequence[np.ndarray], cols: int, *, fill: tuple[int, int, int] 
 
 
 class VideoWriter:
-    """H.264 MP4 (libx264, yuv420p, +faststart) through imageio-ffmpeg."""
+    """H.264 MP4 (libx264, yuv420p, +faststart) through imageio-ffmpeg.
+
+    The clip is written under a temporary name beside ``path`` (``<stem>.partial.mp4``) and renamed
+    to ``path`` when the ``with`` block ends normally, so a file at ``path`` is always a whole clip.
+    A block left by an exception (Ctrl-C, SIGTERM, an error) stops ffmpeg at once, without
+    encoding what it buffered, and removes the unfinished file; a clip already at ``path`` stays.
+    """
 
     def __init__(self, path: Path | str, fps: float, *, crf: int = 20, preset: str = "veryfast",
                  extra: Sequence[str] = ()) -> None:
@@ -246,9 +279,10 @@ class VideoWriter:
         except ImportError as e:  # pragma: no cover
             raise MissingDependencyError("imageio-ffmpeg", "video export") from e
         self.path = Path(path)
+        self.partial = self.path.with_name(f"{self.path.stem}.partial{self.path.suffix}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._w: Any = imageio.get_writer(
-            str(self.path), format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
+            str(self.partial), format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
             macro_block_size=2, quality=None, ffmpeg_log_level="error",
             ffmpeg_params=["-crf", str(crf), "-preset", preset, *extra, "-movflags", "+faststart"],
         )
@@ -259,13 +293,36 @@ class VideoWriter:
         self.frames += 1
 
     def close(self) -> None:
-        self._w.close()
+        """Finish the clip (ffmpeg encodes what it buffered) and move it to ``path``."""
+        try:
+            self._w.close()
+            os.replace(self.partial, self.path)
+        except BaseException:  # interrupted while finishing: no half clip is left either
+            self.abort()
+            raise
+
+    def abort(self) -> None:
+        """Stop ffmpeg now and remove the unfinished clip."""
+        # imageio-ffmpeg kills ffmpeg at once when its frame generator is interrupted, where a plain
+        # close waits for it to encode every buffered frame (seconds for a 4K page)
+        gen = getattr(self._w, "_write_gen", None)
+        if gen is not None:
+            with contextlib.suppress(KeyboardInterrupt, StopIteration):
+                gen.throw(KeyboardInterrupt())
+            self._w._write_gen = None
+        try:
+            self._w.close()
+        finally:
+            self.partial.unlink(missing_ok=True)
 
     def __enter__(self) -> VideoWriter:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
 
 
 MAX_FRAME = (3840, 2160)  # px: the largest frame written (4K UHD); larger grids become pages
@@ -293,7 +350,8 @@ def write_clip(scene: Scene, trials: Sequence[TrialView], out: Path | str, *, cf
     if not trials:
         raise InputError("no trials selected to render: check --trials")
     cfg = cfg or RenderConfig()
-    with TrialRenderer(scene, cfg) as r, VideoWriter(out, cfg.fps) as w:
+    # the writer is left last: the clip moves into place once the renderer is closed, with nothing after
+    with VideoWriter(out, cfg.fps) as w, TrialRenderer(scene, cfg) as r:
         hold = max(1, round(HOLD_SECONDS * cfg.fps))
         what = f"rendering {Path(out).name}"
         if cols is None:
@@ -333,16 +391,20 @@ def write_still(scene: Scene, trials: Sequence[TrialView], out: Path | str, *, c
     """One PNG: a trial's frame at ``at`` [s] (default: its last state), or a grid of them."""
     if not trials:
         raise InputError("no trials selected to render: check --trials")
-    import imageio.v2 as imageio
-
     with TrialRenderer(scene, cfg) as r:
         cells = [r.still(t, at) for t in trials]
     img = cells[0] if len(cells) == 1 else grid(cells, cols or math.ceil(math.sqrt(len(cells))))
     p = Path(out)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    imageio.imwrite(str(p), img)
+    write_png(p, img)
     return p
 
 
+def write_png(path: Path, img: np.ndarray) -> None:
+    """``img`` (h, w, 3) uint8 as a PNG at ``path``, atomically: an interrupted write leaves no half file."""
+    import imageio.v2 as imageio
+
+    atomic_write_bytes(path, imageio.imwrite("<bytes>", img, format="PNG"))
+
+
 __all__ = ["MAX_FRAME", "NEUTRAL", "RenderConfig", "capped_grid", "page_paths", "TrialRenderer", "VideoWriter", "decorate", "grid", "render_model",
-           "write_clip", "write_still"]
+           "write_clip", "write_png", "write_still"]

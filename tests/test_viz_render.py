@@ -118,3 +118,67 @@ def test_run_mode_interactive_runs_each_candidate(runs: dict[str, Path], tmp_pat
     assert r.returncode == 0, r.stderr
     assert "http://127.0.0.1:" in r.stdout
     assert r.stdout.count(": good") == 2, r.stdout
+
+
+def _render_and_stop(argv: list[str], folder: Path, *, env: dict[str, str], after: int) -> tuple[int, str, float]:
+    """Start ``argv``, send SIGTERM once ``after`` clips are whole in ``folder``: (exit status,
+    stderr, seconds from the signal to the exit)."""
+    import signal
+    import time
+
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 180
+        while len([p for p in folder.glob("*.mp4") if ".partial" not in p.name]) < after:
+            assert proc.poll() is None and time.monotonic() < deadline, "rendering ended before the signal"
+            time.sleep(0.05)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        return proc.returncode, err, time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _writers_into(folder: Path) -> list[str]:
+    import psutil
+
+    found = []
+    for p in psutil.process_iter(["cmdline"]):
+        cmd = " ".join(p.info["cmdline"] or [])
+        if str(folder) in cmd:
+            found.append(cmd)
+    return found
+
+
+@pytest.mark.parametrize("how", ["in-process", "gl-child"])
+def test_sigterm_stops_rendering_keeping_the_finished_clips(runs: dict[str, Path], tmp_path: Path, how: str) -> None:
+    """SIGTERM while `pbss video` renders: it stops at once (ffmpeg killed, not left to encode),
+    exits 143 with one line naming what it kept, the finished clips are whole and the unfinished
+    one is gone. gl-child: mujoco was imported before `pbss` could choose an offscreen backend, so the
+    rendering runs in a child process, to which the signal is passed on."""
+    folder = tmp_path / "clips"
+    args = ["video", str(runs["run"]), "--per-trial", str(folder), "--width", "160", "--height", "120", "--quiet"]
+    if how == "in-process":
+        env = dict(os.environ, MUJOCO_GL="egl")
+        argv = [sys.executable, "-m", "pbss_engine.cli", *args]
+    else:
+        env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
+        argv = [sys.executable, "-c", "import sys, mujoco; from pbss_engine.cli import main; sys.exit(main(sys.argv[1:]))",
+                *args]
+    rc, err, took = _render_and_stop(argv, folder, env=env, after=1)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 143 and len(lines) == 1, err
+    kept = sorted(folder.glob("*.mp4"))
+    assert not [p for p in kept if ".partial" in p.name]
+    n = len(kept)
+    assert 1 <= n < 12  # build_runs: 12 trials
+    want = f"pbss: terminated; rendering stopped: kept the finished {kept[0]}" if n == 1 else \
+        f"pbss: terminated; rendering stopped: kept the {n} finished files"
+    assert lines[0].startswith(want) and lines[0].endswith("; the unfinished one was removed"), lines[0]
+    for clip in kept:  # whole clips: every frame decodes, the last holds the trial's outcome colour
+        f = _frames(clip)
+        assert len(f) > 10 and f[-1].shape == (120, 160, 3)
+    assert not _writers_into(folder)  # no ffmpeg (or child) left behind
+    assert took < 30, took

@@ -157,7 +157,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_ERROR
     except KeyboardInterrupt as e:
         what, code = ("terminated", EXIT_TERMINATED) if isinstance(e, Terminated) else ("interrupted", EXIT_INTERRUPTED)
-        print(f"\npbss: {what}; finished batches are kept: run the same command again to resume", file=sys.stderr)
+        # a command may say what it kept by re-raising the interruption with a message
+        kept = str(e) or "finished batches are kept: run the same command again to resume"
+        print(f"\npbss: {what}; {kept}", file=sys.stderr)
         return code
     except Exception as e:  # a bug: say so in one line, the traceback only on request
         if args.verbose:
