@@ -119,8 +119,18 @@ class LocalExecutor:
 
 # -- Ray ----------------------------------------------------------------------------------------
 
+def _ray_worker() -> None:
+    """What a pool worker's initializer does (:func:`_quiet_worker`), at the start of every Ray task
+    (a Ray worker runs no initializer of ours, in the driver's working folder): MuJoCo's log goes to
+    $PBSS_MUJOCO_LOG (a local Ray's workers inherit the driver's) or the worker's temporary folder."""
+    from pbss_engine.mujoco_log import route_mujoco_log
+
+    route_mujoco_log()
+
+
 def _ray_prepare(cfg: RunConfig, file_name: str, data: bytes, cache_dir: str | None) -> Prepared:
     """Prepare on a worker from the mesh's bytes; the result names the driver's path."""
+    _ray_worker()
     with tempfile.TemporaryDirectory(prefix="pbss-mesh-") as tmp:
         local = Path(tmp) / file_name
         local.write_bytes(data)
@@ -135,6 +145,7 @@ def _ray_prepare(cfg: RunConfig, file_name: str, data: bytes, cache_dir: str | N
 def _ray_simulate(scene: tuple[str, dict[str, bytes], TrialConfig, str], candidates: list[Candidate]) -> ChunkResult:
     """One chunk on a Ray worker: the scene's files are written once per worker (by content hash)
     and its runner is kept in the worker process's runner cache (:func:`run_in_worker`)."""
+    _ray_worker()
     key, files, trial, physics = scene
     folder = Path(tempfile.gettempdir()) / "pbss-ray-scenes" / key
     folder.mkdir(parents=True, exist_ok=True)

@@ -3,8 +3,9 @@
 MuJoCo's default log handler appends every warning (an unstable simulation: "Nan, Inf or huge value
 in QACC") to ``MUJOCO_LOG.TXT`` in the *working folder* of the process, which litters wherever
 ``pbss`` or the tests were started. Its path is one process-wide setting, ``mjLogConfig.logfile``
-(``mujoco.MjLogConfig``, MuJoCo >= 3.4). The ``pbss`` command, its worker processes and the test
-session point it at ``$PBSS_MUJOCO_LOG`` or, by default, ``<tempdir>/pbss-<uid>/MUJOCO_LOG.TXT``.
+(``mujoco.MjLogConfig``, MuJoCo >= 3.4). The ``pbss`` command, its worker processes, its Ray tasks
+(which run in the driver's working folder) and the test session point it at ``$PBSS_MUJOCO_LOG``
+or, by default, ``<tempdir>/pbss-<uid>/MUJOCO_LOG.TXT``.
 Warnings still reach the console as MuJoCo prints them.
 
 This is a process setting the caller chooses (the command line, a worker's initializer), never a

@@ -294,3 +294,25 @@ def test_unreachable_cluster_fails_fast() -> None:
     assert time.monotonic() - t0 < 30  # not ray.init's minutes of retries
     with pytest.raises(InputError, match="is not host:port"):
         make_executor("ray", address="head-without-port")
+
+
+def test_ray_workers_log_mujoco_warnings_where_the_driver_does(tmp_path: Path, cache_dir: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Ray worker runs in the driver's working folder: its MuJoCo warnings (here a 64 mg box on
+    1e8 N/m contacts blows up) go to $PBSS_MUJOCO_LOG as the driver's do, not to MUJOCO_LOG.TXT there."""
+    pytest.importorskip("ray")
+    from pbss_engine.mujoco_log import ENV
+
+    work = tmp_path / "work"
+    work.mkdir()
+    log = tmp_path / "log" / "MUJOCO_LOG.TXT"
+    monkeypatch.chdir(work)
+    monkeypatch.setenv(ENV, str(log))  # what `pbss batch` sets before it starts Ray
+    mesh = _meshes(tmp_path / "objects")[0]
+    cfg = load_config(None, {**SMALL, "max_candidates": 4, "physics.density": 1e-3, "physics.solref": [-1e8, -1.0]})
+    summary = batch.run_batch(cfg, batch.collect_objects([mesh]), out=tmp_path / "out",
+                              executor=make_executor("ray", workers=1), cache_dir=cache_dir)
+    (box,) = summary.objects
+    assert box.trials == 4 and box.counts["unstable"] == 4, box  # the workers did warn (no grasp: a "failure")
+    assert not list(work.rglob("MUJOCO_LOG.TXT"))
+    assert "Nan, Inf or huge value in QACC" in log.read_text()
