@@ -135,7 +135,7 @@ class Controller:
             self._skip = False  # a skip belongs to the trial it was pressed in
 
     def gate(self) -> Literal["go", "abort"]:
-        """Called before each physics step: blocks while paused (until step/resume/skip/jump)
+        """Called before each physics step is shown: blocks while paused (until step/resume/skip/jump)
         and while waiting for a viewer (until one connects, a control drives, or the wait ends)."""
         with self._cond:
             while True:
