@@ -28,8 +28,9 @@ from numpy.typing import ArrayLike
 
 from pbss_engine import __version__
 from pbss_engine.errors import InputError
-from pbss_engine.export import Grasp, GraspSet
+from pbss_engine.export import Grasp, GraspKind, GraspSet
 from pbss_engine.gripper import HandGeometry
+from pbss_engine.sampling import GraspMode
 from pbss_engine.transforms import FloatArray, Pose, mat_to_quat, quat_mul
 
 RotationDistance = Literal["angle", "dot"]
@@ -239,7 +240,7 @@ def analytic_grasps(
     hx = pad_half_width if pad_half_width is not None else 0.5 * hand.hand_height
     fits = hand.max_opening - 2.0 * clearance
     ex, ey, ez = np.eye(3)
-    poses: list[tuple[str, Pose, float]] = []
+    poses: list[tuple[GraspMode, Pose, float]] = []
 
     def across(width: float) -> bool:
         return hand.min_opening < width <= fits
@@ -302,7 +303,7 @@ def analytic_grasps(
                     poses.append(("inner", _frame(sign * s * ez, -sign * ez, u), 2 * r_in))
     out = []
     for i, (mode, gio, width) in enumerate(poses):
-        out.append(Grasp(f"ref{i:04d}", "reference", mode, 1.0, float(width), gio.inverse()))
+        out.append(Grasp(f"ref{i:04d}", GraspKind.REFERENCE, mode, 1.0, float(width), gio.inverse()))
     return out
 
 

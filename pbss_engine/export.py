@@ -6,6 +6,7 @@ plus its inverse; positions in metres, quaternions wxyz.
 
 from __future__ import annotations
 
+import enum
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -15,16 +16,57 @@ import numpy as np
 
 from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
+from pbss_engine.sampling import GRASP_MODES, GraspMode
 from pbss_engine.transforms import Pose
 
 FRAME_NOTE = "g_ref: origin at the pad midpoint (fingers closed), +Z fingertips->palm, fingers close along +-Y"
 
 
+class GraspKind(str, enum.Enum):
+    """What a row of a grasp file stands for (its ``kind``).
+
+    grasps.xml and grasps.npz (the dataset) hold GOOD and DISCOVERED rows; grasps.h5 follows them
+    with the rejected attempts (every other kind but REFERENCE); an analytic reference set
+    (``pbss evaluate``'s ground truth) is all REFERENCE.
+    """
+
+    GOOD = "good"  # held under every gravity direction from the candidate pose
+    DISCOVERED = "discovered"  # a discovered pose whose confirmation trial was good (id ``<candidate>d``)
+    UNSETTLED = "unsettled"  # a discovered candidate's starting pose: the object moved before it settled
+    UNCONFIRMED = "unconfirmed"  # a discovered pose whose confirmation was not good (id ``<candidate>d``)
+    BAD = "bad"  # the outcomes of rejected candidates, as metric.Outcome names them
+    FALL = "fall"
+    UNSTABLE = "unstable"
+    REFERENCE = "reference"  # an analytic reference grasp (eval_similarity)
+
+    def __str__(self) -> str:
+        return self.value
+
+    @property
+    def confirms(self) -> bool:
+        """Whether the row is a discovered pose, whose id is ``<the candidate that discovered it>d``."""
+        return self in (GraspKind.DISCOVERED, GraspKind.UNCONFIRMED)
+
+    @classmethod
+    def parse(cls, value: str, *, where: str) -> GraspKind:
+        try:
+            return cls(value)
+        except ValueError:
+            raise InputError(f"{where} has kind '{value}': expected one of {', '.join(k.value for k in cls)}") from None
+
+
+def parse_mode(value: str, *, where: str) -> GraspMode:
+    """A grasp mode read from a file; InputError naming the valid ones."""
+    if value not in GRASP_MODES:
+        raise InputError(f"{where} has mode '{value}': expected one of {', '.join(GRASP_MODES)}")
+    return value  # type: ignore[return-value]
+
+
 @dataclass(frozen=True)
 class Grasp:
     id: str
-    kind: str  # "good" | "discovered"
-    mode: str  # "outer" | "inner"
+    kind: GraspKind
+    mode: GraspMode
     score: float
     width: float  # m
     object_in_gripper: Pose
@@ -65,7 +107,7 @@ def write_grasps_xml(path: Path, gs: GraspSet) -> None:
         el = ET.SubElement(
             root,
             "grasp",
-            {"id": g.id, "kind": g.kind, "mode": g.mode, "score": f"{g.score:.6f}", "width": f"{g.width:.6f}"},
+            {"id": g.id, "kind": g.kind.value, "mode": g.mode, "score": f"{g.score:.6f}", "width": f"{g.width:.6f}"},
         )
         ET.SubElement(el, "object_in_gripper", {"pos": _fmt(g.object_in_gripper.pos), "quat": _fmt(g.object_in_gripper.quat)})
         gi = g.gripper_in_object
@@ -95,11 +137,12 @@ def read_grasps_xml(path: Path) -> GraspSet:
             pose = Pose.from_arrays(
                 [float(x) for x in gi.get("pos", "").split()], [float(x) for x in gi.get("quat", "").split()]
             ).inverse()
+        gid = el.get("id", str(len(grasps)))
         grasps.append(
             Grasp(
-                id=el.get("id", str(len(grasps))),
-                kind=el.get("kind", "good"),
-                mode=el.get("mode", "outer"),
+                id=gid,
+                kind=GraspKind.parse(el.get("kind", "good"), where=f"grasp '{gid}' in '{p}'"),
+                mode=parse_mode(el.get("mode", "outer"), where=f"grasp '{gid}' in '{p}'"),
                 score=float(el.get("score", "1")),
                 width=float(el.get("width", "0")),
                 object_in_gripper=pose,
@@ -126,7 +169,7 @@ def write_grasps_npz(path: Path, gs: GraspSet) -> None:
         "gripper_in_object": np.array([g.gripper_in_object.as_matrix() for g in gs.grasps]).reshape(n, 4, 4),
         "width": np.array([g.width for g in gs.grasps]),
         "score": np.array([g.score for g in gs.grasps]),
-        "kind": np.array([g.kind for g in gs.grasps], dtype=str),
+        "kind": np.array([g.kind.value for g in gs.grasps], dtype=str),
         "mode": np.array([g.mode for g in gs.grasps], dtype=str),
         "id": np.array([g.id for g in gs.grasps], dtype=str),
         "object": np.array(gs.object),
@@ -184,12 +227,12 @@ def write_grasps_h5(
         q.create_dataset("object_in_gripper", data=label)
         q.create_dataset("score", data=np.array([r.score for r in rows], np.float64))
         p = g.create_group(H5_SOURCE)
-        for key, values in (("id", [r.id for r in rows]), ("kind", [r.kind for r in rows]), ("mode", [r.mode for r in rows])):
+        for key, values in (("id", [r.id for r in rows]), ("kind", [r.kind.value for r in rows]), ("mode", [r.mode for r in rows])):
             p.create_dataset(key, data=np.array(values, dtype=object), dtype=h5py.string_dtype())
         p.create_dataset("width", data=np.array([r.width for r in rows], np.float64))
         if reasons is not None:
             why = ["" for _ in gs.grasps] + list(reasons)
-            links = [r.id[:-1] if r.kind in ("discovered", "unconfirmed") else "" for r in rows]
+            links = [r.id[:-1] if r.kind.confirms else "" for r in rows]
             for key, values in (("reason", why), ("confirms", links)):
                 p.create_dataset(key, data=np.array(values, dtype=object), dtype=h5py.string_dtype())
         if contacts is not None:

@@ -28,7 +28,7 @@ import numpy as np
 from pbss_engine import __version__
 from pbss_engine.config import RunConfig, save_config
 from pbss_engine.errors import Cancelled, InputError, MeshError
-from pbss_engine.export import Grasp, GraspSet, write_grasps_h5, write_grasps_npz, write_grasps_xml
+from pbss_engine.export import Grasp, GraspKind, GraspSet, write_grasps_h5, write_grasps_npz, write_grasps_xml
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.gripper import Gripper, load_gripper
 from pbss_engine.mesh import (
@@ -41,7 +41,7 @@ from pbss_engine.mesh import (
 )
 from pbss_engine.metric import Explanation, MetricConfig, Outcome, Score, explain, score_poses, worst
 from pbss_engine.progress import Reporter, task
-from pbss_engine.sampling import Candidate, load_candidates, sample_candidates, save_candidates
+from pbss_engine.sampling import Candidate, GraspMode, load_candidates, sample_candidates, save_candidates
 from pbss_engine.scene import PhysicsConfig, Scene, load_scene, prepare_scene
 from pbss_engine.sim.interface import PhysicsBackend
 from pbss_engine.store import load_trajectories, save_trajectories
@@ -86,7 +86,7 @@ class CandidateResult:
     """A candidate's scores per gravity direction and its summary (the worst direction)."""
 
     candidate_id: str
-    mode: str
+    mode: GraspMode
     width: float
     object_in_gripper: Pose
     scores: tuple[Score, ...]
@@ -203,7 +203,7 @@ def confirmation_candidates(results: Sequence[CandidateResult], candidates: Sequ
     """The confirmation candidate of every discovered result: its settled pose, the same mode."""
     points = {c.id: c.sample_point for c in candidates}
     return [
-        Candidate(r.candidate_id + CONFIRM_SUFFIX, r.mode, r.width, r.final_pose, r.final_pose.inverse(),  # type: ignore[arg-type]
+        Candidate(r.candidate_id + CONFIRM_SUFFIX, r.mode, r.width, r.final_pose, r.final_pose.inverse(),
                   points.get(r.candidate_id, (float("nan"),) * 3))
         for r in results
         if r.outcome is Outcome.DISCOVERED
@@ -280,11 +280,11 @@ def grasp_set(results: Sequence[CandidateResult], *, obj: str, scale: float, gri
     grasps = []
     for r in results:
         if r.outcome is Outcome.GOOD:
-            grasps.append(Grasp(r.candidate_id, "good", r.mode, r.score, r.width, r.object_in_gripper))
+            grasps.append(Grasp(r.candidate_id, GraspKind.GOOD, r.mode, r.score, r.width, r.object_in_gripper))
         elif r.outcome is Outcome.DISCOVERED and confirmed and confirmed[r.candidate_id].confirmed:
             conf = confirmed[r.candidate_id].result
             assert conf is not None
-            grasps.append(Grasp(r.candidate_id + CONFIRM_SUFFIX, "discovered", r.mode, conf.score, r.width, r.final_pose))
+            grasps.append(Grasp(r.candidate_id + CONFIRM_SUFFIX, GraspKind.DISCOVERED, r.mode, conf.score, r.width, r.final_pose))
     return GraspSet(object=obj, scale=scale, gripper=gripper, generator=f"pbss {__version__}", grasps=grasps)
 
 
@@ -702,14 +702,14 @@ def rejected_attempts(results: Sequence[CandidateResult],
     for r in results:
         if r.outcome is Outcome.GOOD:
             continue
-        kind = "unsettled" if r.outcome is Outcome.DISCOVERED else r.outcome.value
+        kind = GraspKind.UNSETTLED if r.outcome is Outcome.DISCOVERED else GraspKind(r.outcome.value)
         out.append(Grasp(r.candidate_id, kind, r.mode, r.score, r.width, r.object_in_gripper))
         why.append(r.reason)
         if r.outcome is Outcome.DISCOVERED:
             c = (confirmed or {}).get(r.candidate_id, Confirmation(r.candidate_id, None))
             if not c.confirmed:
                 score = c.result.score if c.result is not None else 0.0
-                out.append(Grasp(r.candidate_id + CONFIRM_SUFFIX, "unconfirmed", r.mode, score, r.width, r.final_pose))
+                out.append(Grasp(r.candidate_id + CONFIRM_SUFFIX, GraspKind.UNCONFIRMED, r.mode, score, r.width, r.final_pose))
                 why.append(c.why)
     return out, why
 

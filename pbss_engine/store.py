@@ -14,6 +14,7 @@ import numpy as np
 
 from pbss_engine.cache import npz_bytes
 from pbss_engine.errors import InputError
+from pbss_engine.export import parse_mode
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.trial import Trajectory
 
@@ -69,7 +70,7 @@ def load_trajectories(path: Path, *, with_qpos: bool = True) -> list[Trajectory]
             Trajectory(
                 candidate_id=str(cid),
                 gravity_id=int(a["gravity_id"][i]),
-                mode=str(a["mode"][i]),
+                mode=parse_mode(str(a["mode"][i]), where=f"trial {cid}/{int(a['gravity_id'][i])} in '{p}'"),
                 times=a["times"][r0:r1],
                 poses=a["poses"][r0:r1],
                 contacts=a["contacts"][r0:r1],

@@ -51,7 +51,7 @@ from pbss_engine.sim.protocol import MAX_OBJECT_SPEED, TrialProtocol, min_jerk
 from pbss_engine.transforms import Pose
 
 if TYPE_CHECKING:
-    from pbss_engine.sampling import Candidate
+    from pbss_engine.sampling import Candidate, GraspMode
 
 # re-exported: these lived here before the simulator interface (pbss_engine.sim) existed
 __all__ = [
@@ -151,7 +151,7 @@ class Trajectory:
 
     candidate_id: str
     gravity_id: int
-    mode: str
+    mode: GraspMode  # the candidate's: outer or inner
     times: np.ndarray = field(repr=False)
     poses: np.ndarray = field(repr=False)
     contacts: np.ndarray = field(repr=False)

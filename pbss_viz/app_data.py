@@ -759,6 +759,7 @@ class ReplaySource:
         """One trial's frames (body poses, phase, contact points and forces) and its plots."""
         import mujoco
 
+        from pbss_engine.export import parse_mode
         from pbss_engine.metric import score_poses
         from pbss_engine.trial import Trajectory
         from pbss_viz.replay import TrialView, interval_movement, running_scores
@@ -770,7 +771,7 @@ class ReplaySource:
         z = self._z
         r0, r1 = z["rec_offsets"][i], z["rec_offsets"][i + 1]
         q0, q1 = z["q_offsets"][i], z["q_offsets"][i + 1]
-        traj = Trajectory(candidate_id=candidate_id, gravity_id=gravity_id, mode=str(z["mode"][i]),
+        traj = Trajectory(candidate_id=candidate_id, gravity_id=gravity_id, mode=parse_mode(str(z["mode"][i]), where=f"trial {candidate_id}/g{gravity_id}"),
                           times=z["times"][r0:r1], poses=z["poses"][r0:r1], contacts=z["contacts"][r0:r1],
                           forces=z["forces"][r0:r1].astype(float), qpos=z["qpos"][q0:q1],
                           qpos_times=z["qpos_times"][q0:q1], fell=bool(z["fell"][i]), steps=int(z["steps"][i]),

@@ -33,7 +33,7 @@ from pbss_engine.eval_similarity import (
     shape_mesh,
 )
 from pbss_engine.evaluate import box_stats, time_per_grasp
-from pbss_engine.export import Grasp, read_grasps_xml, write_grasps_xml
+from pbss_engine.export import Grasp, GraspKind, read_grasps_xml, write_grasps_xml
 from pbss_engine.gripper import Gripper, load_gripper
 from pbss_engine.mesh import DecompositionConfig, object_from_trimesh
 from pbss_engine.metric import MetricConfig
@@ -56,7 +56,7 @@ def pose(pos: tuple[float, float, float] = (0.0, 0.0, 0.0), axis: tuple[float, f
 
 
 def grasp(gio: Pose, *, mode: str = "outer", gid: str = "g") -> Grasp:
-    return Grasp(gid, "good", mode, 1.0, 0.04, gio.inverse())
+    return Grasp(gid, GraspKind.GOOD, mode, 1.0, 0.04, gio.inverse())
 
 
 def centred_cube_grasp() -> Grasp:
@@ -175,8 +175,8 @@ def test_off_centring_of_a_centred_and_a_shifted_grasp() -> None:
     hand = franka().geometry
     mesh = trimesh.creation.box((0.04, 0.04, 0.04))
     g = centred_cube_grasp()
-    shifted = Grasp("s", "good", "outer", 1.0, 0.04, Pose((0.0, 0.005, 0.0), (1.0, 0.0, 0.0, 0.0)) @ g.object_in_gripper)
-    along_x = Grasp("x", "good", "outer", 1.0, 0.04, Pose((0.004, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)) @ g.object_in_gripper)
+    shifted = Grasp("s", GraspKind.GOOD, "outer", 1.0, 0.04, Pose((0.0, 0.005, 0.0), (1.0, 0.0, 0.0, 0.0)) @ g.object_in_gripper)
+    along_x = Grasp("x", GraspKind.GOOD, "outer", 1.0, 0.04, Pose((0.004, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)) @ g.object_in_gripper)
     r = off_centring(mesh, [g, shifted, along_x], hand)
     # centred: each open pad travels (80 - 40) / 2 = 20 mm; shifted 5 mm: 15 and 25 mm -> 10 mm
     assert r.d_left[0] * 1000 == pytest.approx(hand.max_opening * 500 - 20.0)
@@ -191,7 +191,7 @@ def test_off_centring_of_an_inner_grasp_in_a_ring() -> None:
     hand = franka().geometry
     mesh = shape_mesh(parse_shape("ring:0.025x0.035x0.03"), sections=512)
     inner = next(g for g in analytic_grasps(parse_shape("ring:0.025x0.035x0.03"), hand) if g.mode == "inner")
-    shifted = Grasp("s", "good", "inner", 1.0, 0.05, Pose((0.0, 0.003, 0.0), (1.0, 0.0, 0.0, 0.0)) @ inner.object_in_gripper)
+    shifted = Grasp("s", GraspKind.GOOD, "inner", 1.0, 0.05, Pose((0.0, 0.003, 0.0), (1.0, 0.0, 0.0, 0.0)) @ inner.object_in_gripper)
     r = off_centring(mesh, [inner, shifted], hand, pads=pad_box(franka()))
     # the curved wall is nearest to the fingers at the ends of the pads, 8.5 mm either side
     assert r.d_left[0] == pytest.approx(np.sqrt(0.025**2 - 0.0085**2), abs=1e-5)
