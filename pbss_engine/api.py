@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pbss_engine.errors import ConfigError, InputError
+from pbss_engine.io.run_record import read_run_record
 from pbss_engine.metric import MetricConfig
 from pbss_engine.pipeline import (
     CandidateResult,
@@ -126,7 +127,7 @@ _GRASP_FIELDS = ("id", "outcome", "mode", "score", "width", "gripper_in_object",
 
 def _dataset_grasps(results: Sequence[CandidateResult], run: Mapping[str, Any]) -> Grasps:
     gs = grasp_set(results, obj=run["object"]["path"], scale=run["object"]["scale"], gripper=run["gripper"]["name"])
-    return Grasps.from_rows([(g.id, g.kind, g.mode, g.score, g.width, g.object_in_gripper) for g in gs.grasps])
+    return Grasps.from_rows([(g.id, g.kind.value, g.mode, g.score, g.width, g.object_in_gripper) for g in gs.grasps])
 
 
 def _attempts(results: Sequence[CandidateResult]) -> Grasps:
@@ -203,9 +204,8 @@ def open_run(folder: str | os.PathLike[str]) -> Run:
     trajectories are loaded until ``rescore`` needs them).
     """
     f = Path(folder)
-    if not (f / "run.json").is_file():
-        raise InputError(f"'{f}' is not a finished PBSS run (no run.json): give the --out folder of `pbss run`")
-    info = json.loads((f / "run.json").read_text())
+    record = read_run_record(f)
+    info = record.to_json()
     results_json = json.loads((f / "results.json").read_text())
     metric = MetricConfig(**results_json["metric"])
     attempts = Grasps.from_rows([
@@ -217,8 +217,8 @@ def open_run(folder: str | os.PathLike[str]) -> Run:
                         score=z["score"].astype(float), width=z["width"].astype(float),
                         gripper_in_object=z["gripper_in_object"].reshape(-1, 4, 4),
                         object_in_gripper=z["object_in_gripper"].reshape(-1, 4, 4))
-    return Run(folder=f, object=Path(info["object"]["path"]), scale=float(info["object"]["scale"]),
-               gripper=str(info["gripper"]["name"]), metric=metric, counts=dict(results_json["counts"]),
+    return Run(folder=f, object=Path(record.object.path), scale=record.object.scale,
+               gripper=record.gripper.name, metric=metric, counts=dict(results_json["counts"]),
                grasps=grasps, attempts=attempts, info=info)
 
 

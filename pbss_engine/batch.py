@@ -32,6 +32,7 @@ from pbss_engine.errors import InputError, PbssError
 from pbss_engine.executors import Executor, describe, unwrap
 from pbss_engine.export import read_grasps_h5, table_rows, write_table
 from pbss_engine.fileio import atomic_write_bytes
+from pbss_engine.io.run_record import read_run_record
 from pbss_engine.mesh import MESH_SUFFIXES
 from pbss_engine.pipeline import Prepared, RunFolder, config_digest, finished_digest
 from pbss_engine.trial import Trajectory
@@ -318,13 +319,13 @@ def run_batch(
 
 
 def _finished_status(item: BatchItem, folder: Path, *, resumed: bool) -> ObjectStatus:
-    run = json.loads((Path(folder) / "run.json").read_text())
-    counts = run["counts"]
-    st = ObjectStatus(item.name, item.path, ObjectState.DONE, counts=counts, candidates=run["candidates"],
-                      trials=run["trials"], grasps=run["grasps"], resumed=resumed)
-    if run["grasps"] == 0:
+    run = read_run_record(folder)
+    counts = run.counts
+    st = ObjectStatus(item.name, item.path, ObjectState.DONE, counts=counts, candidates=run.candidates,
+                      trials=run.trials, grasps=run.grasps, resumed=resumed)
+    if run.grasps == 0:
         st.status = ObjectState.FAILED
-        st.error = (f"no candidate held ({run['candidates']} tried: "
+        st.error = (f"no candidate held ({run.candidates} tried: "
                     + ", ".join(f"{k} {v}" for k, v in counts.items() if v) + ")")
     return st
 
@@ -396,8 +397,8 @@ def unit_decisions(out: Path, names: Sequence[str], *, show: int = 4) -> list[st
     groups: dict[str, list[str]] = {}
     for name in names:
         try:
-            reason = str(json.loads((out / name / "run.json").read_text())["object"]["scale_reason"])
-        except (OSError, ValueError, KeyError, TypeError):
+            reason = read_run_record(out / name).object.scale_reason
+        except InputError:
             continue
         head = reason.split(";", maxsplit=1)[0]
         kind = head.split(": ")[-1] if ": " in head else f"with {head}"

@@ -17,7 +17,6 @@ One run folder is one object. For each, :func:`evaluate_run` measures
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -37,8 +36,9 @@ from pbss_engine.eval_similarity import (
     parse_shape,
     reference_set,
 )
-from pbss_engine.export import Grasp, read_grasps_xml
+from pbss_engine.export import Grasp, GraspKind, read_grasps_xml
 from pbss_engine.gripper import HandGeometry
+from pbss_engine.io.run_record import is_finished, read_run_record
 from pbss_engine.progress import Reporter
 
 STAGES = ("sampling", "scene", "decomposition", "simulation", "confirmation", "scoring", "export", "total")
@@ -146,19 +146,18 @@ def evaluate_run(
     samples, the discovered ones from their confirmation pose) are re-simulated; 0 = all.
     workers: threads for the robustness trials; 0 = the run's own count.
     """
-    from pbss_engine.config import RunConfig, from_dict
     from pbss_engine.gripper import load_gripper
     from pbss_engine.mesh import load_mesh
     from pbss_engine.sampling import load_candidates
 
     f = Path(folder)
-    if not (f / "run.json").is_file() or not (f / "grasps.xml").is_file():
+    if not is_finished(f) or not (f / "grasps.xml").is_file():
         raise InputError(f"'{f}' is not a finished PBSS run (no run.json or grasps.xml): give the --out folder of `pbss run`")
-    run = json.loads((f / "run.json").read_text())
-    cfg: RunConfig = from_dict(RunConfig, run["config"])
+    run = read_run_record(f)
+    cfg = run.run_config()
     gripper = load_gripper(cfg.gripper)
     hand = gripper.geometry
-    obj = load_mesh(run["object"]["path"], scale=float(run["object"]["scale"]), bodies=cfg.bodies)
+    obj = load_mesh(run.object.path, scale=run.object.scale, bodies=cfg.bodies)
     grasps = tuple(read_grasps_xml(f / "grasps.xml").grasps)
 
     pads = pad_box(gripper)
@@ -174,28 +173,28 @@ def evaluate_run(
     rob = None
     if robust:
         by_id = {c.id: c for c in load_candidates(f / "candidates.json").candidates}
-        good = [by_id[g.id] for g in grasps if g.kind == "good" and g.id in by_id]
+        good = [by_id[g.id] for g in grasps if g.kind is GraspKind.GOOD and g.id in by_id]
         if robust_max and len(good) > robust_max:
             pick = np.sort(np.random.default_rng(seed).choice(len(good), robust_max, replace=False))
             good = [good[i] for i in pick]
         # confirmed discovered grasps too, tried from their settled pose (their confirmation candidate)
         conf = {c.id: c for c in (load_candidates(f / "confirmations.json").candidates
                                   if (f / "confirmations.json").is_file() else ())}
-        found = [conf[g.id] for g in grasps if g.kind == "discovered" and g.id in conf]
+        found = [conf[g.id] for g in grasps if g.kind is GraspKind.DISCOVERED and g.id in conf]
         if robust_max and len(found) > robust_max:
             pick = np.sort(np.random.default_rng(seed + 1).choice(len(found), robust_max, replace=False))
             found = [found[i] for i in pick]
         good = good + found
-        nthread = workers or int(run.get("machine", {}).get("workers", 0)) or (os.cpu_count() or 1)
+        nthread = workers or run.machine.workers or (os.cpu_count() or 1)
         rob = robustness(obj, gripper, good, physics=cfg.physics, decomposition=cfg.decomposition, trial=cfg.trial,
                          metric=cfg.metric, perturbations=perturbations, workers=nthread, cache_dir=cache_dir, seed=seed,
                          reporter=reporter)
     return ObjectEval(
-        name=name or Path(run["object"]["path"]).stem,
+        name=name or Path(run.object.path).stem,
         folder=str(f),
         gripper=gripper.name,
         grasps=grasps,
-        timing=time_per_grasp(run),
+        timing=time_per_grasp(run.to_json()),
         centring=centring,
         similarity=sim,
         reference=label,
@@ -285,7 +284,7 @@ def report_dict(evals: Sequence[ObjectEval], *, similarity: SimilarityConfig | N
         if r is None:
             continue
         names = r.perturbations
-        found = {g.id for g in e.grasps if g.kind == "discovered"}
+        found = {g.id for g in e.grasps if g.kind is GraspKind.DISCOVERED}
         disc = np.array([g in found for g in r.grasp_ids], bool)
         held = r.worst_held
         rb_objs[e.name] = {"grasps": len(r.grasp_ids), "fraction": _f(r.fraction),

@@ -129,7 +129,7 @@ def _ray_prepare(cfg: RunConfig, file_name: str, data: bytes, cache_dir: str | N
         except PbssError as e:  # name the user's file, not this worker's copy of it
             e.args = tuple(str(a).replace(str(local), cfg.object) for a in e.args)
             raise
-    return replace(prep, cfg=cfg, obj={**prep.obj, "path": cfg.object})
+    return replace(prep, cfg=cfg, obj=replace(prep.obj, path=cfg.object))
 
 
 def _ray_simulate(scene: tuple[str, dict[str, bytes], TrialConfig, str], candidates: list[Candidate]) -> ChunkResult:

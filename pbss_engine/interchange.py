@@ -40,6 +40,7 @@ from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.frames import check_transforms, from_gref, gripper_frames, to_gref
 from pbss_engine.gripper import G_REF, Gripper, gripper_names, load_gripper
+from pbss_engine.io.run_record import RunRecord, read_run_record
 from pbss_engine.transforms import mat_to_quat, quat_normalize, quat_to_mat
 
 ReadFormat = Literal["acronym", "graspgen", "mgg", "pbss-xml", "pbss-h5", "pbss-candidates", "npy"]
@@ -422,11 +423,11 @@ def relative_mesh_path(mesh: str, root: Path | None) -> str:
     return Path(rel).as_posix()
 
 
-def _pbss_record(run: dict[str, Any], frame: str, frame_doc: str) -> dict[str, Any]:
-    return {"generator": run.get("generator", "pbss"), "label_source": LABEL_SOURCE,
-            "simulator": f"MuJoCo {run.get('versions', {}).get('mujoco', '?')}", "frame": frame, "frame_doc": frame_doc,
+def _pbss_record(run: RunRecord, frame: str, frame_doc: str) -> dict[str, Any]:
+    return {"generator": run.generator, "label_source": LABEL_SOURCE,
+            "simulator": f"MuJoCo {run.versions.get('mujoco', '?')}", "frame": frame, "frame_doc": frame_doc,
             "g_ref": "PBSS g_ref: origin at the pad midpoint (fingers closed), +Z fingertips->palm, closing along Y",
-            "gripper": run["gripper"]["name"], "config_digest": run.get("config_digest", "")}
+            "gripper": run.gripper.name, "config_digest": run.config_digest}
 
 
 def export_run(run_dir: Path, fmt: str, out: Path, *, mesh_root: Path | None = None, frame: str | None = None,
@@ -444,13 +445,13 @@ def export_run(run_dir: Path, fmt: str, out: Path, *, mesh_root: Path | None = N
         raise InputError(f"--out '{out}' for {fmt} must end in {' or '.join(suffixes)}")
     folder = Path(run_dir)
     rows = run_rows(folder, with_discovered=with_discovered)
-    run = json.loads((folder / "run.json").read_text())
-    gripper = load_gripper(run["config"]["gripper"])
+    run = read_run_record(folder)
+    gripper = load_gripper(run.config["gripper"])
     name = resolve_frame(fmt, frame, gripper, where=f"export of '{folder}' as {fmt}")
     fr = gripper_frames(gripper).get(name)
     t = from_gref(rows.gref, fr)
-    mesh = relative_mesh_path(run["object"]["path"], mesh_root)
-    scale = float(run["object"]["scale"])
+    mesh = relative_mesh_path(run.object.path, mesh_root)
+    scale = run.object.scale
     gname = EXPORT_GRIPPER_NAME[fmt].get(gripper.name, gripper.name)
     record = _pbss_record(run, name, fr.doc)
     if fmt == "acronym" and out.suffix.lower() == ".h5":
@@ -463,7 +464,7 @@ def export_run(run_dir: Path, fmt: str, out: Path, *, mesh_root: Path | None = N
     if fmt == "acronym":
         doc = {"object": mesh, "object_scale": scale, "gripper": gname, "transforms": t.tolist(),
                "quality_flex_object_in_gripper": rows.label.astype(int).tolist(),
-               "object_mass": float(run["scene"].get("mass_kg", 0.0)), "pbss": pbss}
+               "object_mass": run.scene.mass_kg, "pbss": pbss}
     elif fmt == "graspgen":
         doc = {"object": {"file": mesh, "scale": scale},
                "grasps": {"transforms": t.tolist(), "object_in_gripper": rows.label.tolist()},
@@ -496,7 +497,7 @@ def export_dataset(dataset_dir: Path, fmt: str, out_dir: Path, *, mesh_root: Pat
 
 
 def _write_acronym_h5(out: Path, t: np.ndarray, rows: ExportRows, *, mesh: str, scale: float, gripper: str,
-                      record: dict[str, Any], run: dict[str, Any]) -> None:
+                      record: dict[str, Any], run: RunRecord) -> None:
     import io
 
     import h5py
@@ -524,12 +525,12 @@ def _write_acronym_h5(out: Path, t: np.ndarray, rows: ExportRows, *, mesh: str, 
         o = f.create_group("object")
         o.create_dataset("file", data=mesh, dtype=s)
         o.create_dataset("scale", data=scale)
-        o.create_dataset("mass", data=float(run["scene"].get("mass_kg", 0.0)))
-        phys = run["config"].get("physics", {})
+        o.create_dataset("mass", data=run.scene.mass_kg)
+        phys = run.config.get("physics", {})
         for k in ("density", "friction"):
             if f"object_{k}" in phys:
                 o.create_dataset(k, data=float(phys[f"object_{k}"]))
         gr = f.create_group("gripper")
         gr.create_dataset("type", data=gripper, dtype=s)
-        gr.create_dataset("configuration", data=np.array([float(run["gripper"]["max_opening_m"]) / 2.0]))
+        gr.create_dataset("configuration", data=np.array([run.gripper.max_opening_m / 2.0]))
     atomic_write_bytes(out, buf.getvalue())

@@ -31,6 +31,15 @@ from pbss_engine.errors import Cancelled, InputError, MeshError
 from pbss_engine.export import Grasp, GraspKind, GraspSet, write_grasps_h5, write_grasps_npz, write_grasps_xml
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.io.run_record import (
+    GripperRecord,
+    MachineRecord,
+    ObjectRecord,
+    RunRecord,
+    SceneRecord,
+    read_run_record,
+    write_run_record,
+)
 from pbss_engine.mesh import (
     MASS_METHODS,
     ObjectMesh,
@@ -308,24 +317,22 @@ def finished_run(out: Path, cfg: RunConfig, inputs: tuple[Gripper, ObjectMesh], 
     or None when ``out`` holds no finished run; InputError, naming ``--force``, when it holds a
     finished run of another config or of changed files. ``salt``: as :class:`RunFolder`'s."""
     try:
-        run = json.loads((Path(out) / "run.json").read_text())
-    except (OSError, ValueError):
+        run = read_run_record(out)
+    except InputError:
         return None
     gripper, obj = inputs
     why = ""
-    if run.get("config_digest") != config_digest(cfg, salt=salt):
+    if run.config_digest != config_digest(cfg, salt=salt):
         why = "another config" if not salt else "another config or other grasps"
-    elif run.get("object", {}).get("digest") != obj.digest:
+    elif run.object.digest != obj.digest:
         why = f"another version of {Path(obj.path).name} (the file changed)"
-    elif run.get("gripper", {}).get("digest") != gripper.digest:
+    elif run.gripper.digest != gripper.digest:
         why = f"another version of the gripper {gripper.name}"
     if why:
         raise InputError(f"'{out}' holds a finished run of {why}: pass --force to overwrite it or choose another --out")
-    t = run.get("timings_s", {})
-    return RunSummary(Path(out), dict(run["counts"]), {k: float(v) for k, v in t.items()}, int(run["trials"]),
-                      int(run["candidates"]), int(run["grasps"]), int(run.get("resumed_candidates", 0)),
-                      dict(run.get("scene", {})), finished_before=True,
-                      confirmation=dict(run.get("confirmation", {})))
+    return RunSummary(Path(out), dict(run.counts), dict(run.timings_s), run.trials, run.candidates, run.grasps,
+                      run.resumed_candidates, run.scene_json(), finished_before=True,
+                      confirmation=dict(run.confirmation))
 
 
 def config_digest(cfg: RunConfig, *, salt: str = "") -> str:
@@ -467,10 +474,10 @@ class Prepared:
 
     cfg: RunConfig
     candidates: tuple[Candidate, ...]
-    obj: dict[str, Any]  # run.json's "object" section
-    gripper: dict[str, Any]  # run.json's "gripper" section
+    obj: ObjectRecord  # run.json's "object" section
+    gripper: GripperRecord  # run.json's "gripper" section
     scene_xml: str  # the cached scene MJCF, on the machine that prepared it
-    scene: dict[str, Any]  # hulls, mass_kg, cached, decomposition_seconds, decomposition_cached
+    scene: SceneRecord  # hulls, mass_kg, cached, decomposition_seconds, decomposition_cached
     scene_files: dict[str, bytes] = field(repr=False)
     timings: dict[str, float] = field(default_factory=dict)  # sampling, scene, decomposition
 
@@ -529,15 +536,15 @@ def _prepare(cfg: RunConfig, cache_dir: Path | None, inputs: tuple[Gripper, Obje
     prep = Prepared(
         cfg=cfg,
         candidates=tuple(candidates),
-        obj={"path": obj.path, "scale": obj.scale, "scale_reason": obj.scale_reason, "digest": obj.digest,
-             "watertight": obj.watertight, "extents_m": [float(x) for x in obj.extents],
-             **mass_method(obj, cfg.physics)},
-        gripper={"name": gripper.name, "source": gripper.source, "digest": gripper.digest,
-                 "max_opening_m": gripper.geometry.max_opening, "force_n": gripper.force_n},
+        obj=ObjectRecord(path=obj.path, scale=obj.scale, scale_reason=obj.scale_reason, digest=obj.digest,
+                         watertight=obj.watertight, extents_m=[float(x) for x in obj.extents],
+                         **mass_method(obj, cfg.physics)),
+        gripper=GripperRecord(name=gripper.name, source=gripper.source, digest=gripper.digest,
+                              max_opening_m=gripper.geometry.max_opening, force_n=gripper.force_n),
         scene_xml=scene.xml_path,
-        scene={"hulls": scene.hulls, "mass_kg": scene.mass_kg, "cached": scene.cached,
-               "decomposition_seconds": scene.decomposition_seconds,
-               "decomposition_cached": scene.decomposition_cached},
+        scene=SceneRecord(hulls=scene.hulls, mass_kg=scene.mass_kg, cached=scene.cached,
+                          decomposition_seconds=scene.decomposition_seconds,
+                          decomposition_cached=scene.decomposition_cached),
         scene_files=files,
         timings=timings,
     )
@@ -547,8 +554,8 @@ def _prepare(cfg: RunConfig, cache_dir: Path | None, inputs: tuple[Gripper, Obje
 def finished_digest(out: Path) -> str | None:
     """The config digest of the finished run in ``out``, or None when it holds none."""
     try:
-        return str(json.loads((Path(out) / "run.json").read_text())["config_digest"])
-    except (OSError, ValueError, KeyError):
+        return read_run_record(out).config_digest
+    except InputError:
         return None
 
 
@@ -576,8 +583,8 @@ class RunFolder:
         for stale in [*out.glob(".*.tmp"), *(out / "parts").glob(".*.tmp"), *(out / "scene").glob(".*.tmp")]:
             stale.unlink(missing_ok=True)  # a write cut short by a kill: its file was never replaced
         atomic_write_bytes(out / "parts" / "progress.json", json.dumps({"config_digest": self.digest}).encode())
-        save_candidates(out / "candidates.json", list(prep.candidates), object_path=prep.obj["path"],
-                        gripper_name=prep.gripper["name"], scale=prep.obj["scale"])
+        save_candidates(out / "candidates.json", list(prep.candidates), object_path=prep.obj.path,
+                        gripper_name=prep.gripper.name, scale=prep.obj.scale)
         # the run carries its own copy of the scene, so it replays after the cache is cleared or moved
         for name, data in prep.scene_files.items():
             atomic_write_bytes(out / "scene" / name, data)
@@ -631,8 +638,8 @@ class RunFolder:
         order = {c.id: i for i, c in enumerate(prep.candidates)}
         trajectories = sorted(trajectories, key=lambda t: (order[t.candidate_id], t.gravity_id))
         save_trajectories(out / "trajectories.npz", trajectories)
-        save_confirmations(out, conf_cands, conf_trajs, prep)
-        gs = grasp_set(results, obj=prep.obj["path"], scale=prep.obj["scale"], gripper=prep.gripper["name"],
+        save_confirmations(out, conf_cands, conf_trajs, obj=prep.obj, gripper=prep.gripper.name)
+        gs = grasp_set(results, obj=prep.obj.path, scale=prep.obj.scale, gripper=prep.gripper.name,
                        confirmed=confirmed)
         write_grasps_xml(out / "grasps.xml", gs)
         write_grasps_npz(out / "grasps.npz", gs)
@@ -650,45 +657,33 @@ class RunFolder:
         pipeline_time = (timings["sampling"] + timings["scene"] - timings["decomposition"] + timings["simulation"]
                          + timings["confirmation"])
         timings["per_valid_grasp"] = pipeline_time / valid if valid else float("nan")
-        scene_info = {"xml": "scene/scene.xml", "cache_xml": prep.scene_xml, **prep.scene}
-        run_json = {
-            "generator": f"pbss {__version__}",
-            "config": cfg.to_json(),
-            "config_digest": self.digest,
-            "versions": versions(),
-            "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "workers": workers},
-            "object": prep.obj,
-            "gripper": prep.gripper,
-            "scene": scene_info,
-            "counts": counts,
-            "confirmation": confirmation,
-            "candidates": len(prep.candidates),
-            "candidates_by_mode": {m: sum(c.mode == m for c in prep.candidates) for m in ("outer", "inner")},
-            "trials": len(trajectories),
-            "grasps": len(gs.grasps),
-            "resumed_candidates": resumed,
-            "timings_s": timings,
-        }
-        if self.source is not None:
-            run_json["source"] = self.source
+        record = RunRecord(
+            generator=f"pbss {__version__}", config=cfg.to_json(), config_digest=self.digest, versions=versions(),
+            machine=MachineRecord(cpus=os.cpu_count(), platform=platform.platform(), workers=workers),
+            object=prep.obj, gripper=prep.gripper, scene=prep.scene, scene_cache_xml=prep.scene_xml,
+            counts=counts, confirmation=confirmation, candidates=len(prep.candidates),
+            candidates_by_mode={m: sum(c.mode == m for c in prep.candidates) for m in ("outer", "inner")},
+            trials=len(trajectories), grasps=len(gs.grasps), resumed_candidates=resumed, timings_s=timings,
+            source=self.source,
+        )
         atomic_write_bytes(out / "config.json", save_config(cfg).encode())
-        atomic_write_bytes(out / "run.json", json.dumps(run_json, indent=2).encode())
+        write_run_record(out, record)
         shutil.rmtree(out / "parts", ignore_errors=True)
         summary = RunSummary(out, counts, timings, len(trajectories), len(prep.candidates), len(gs.grasps),
-                             resumed, scene_info, confirmation=confirmation)
+                             resumed, record.scene_json(), confirmation=confirmation)
         return summary, results
 
     def _h5_object(self, prep: Prepared) -> dict[str, object]:
         phys = self.cfg.physics
-        return {"file": prep.obj["path"], "scale": float(prep.obj["scale"]), "density": float(phys.object_density),
-                "friction": float(phys.object_friction), "mass": float(prep.scene["mass_kg"]),
-                "material": phys.material, "digest": prep.obj["digest"]}
+        return {"file": prep.obj.path, "scale": float(prep.obj.scale), "density": float(phys.object_density),
+                "friction": float(phys.object_friction), "mass": float(prep.scene.mass_kg),
+                "material": phys.material, "digest": prep.obj.digest}
 
     def _h5_gripper(self, prep: Prepared) -> dict[str, object]:
         g = prep.gripper
         # ACRONYM's configuration is the open finger joint state; ours is each finger's travel at the start
-        return {"type": g["name"], "configuration": np.array([g["max_opening_m"] / 2.0]),
-                "max_opening": float(g["max_opening_m"]), "force": float(g["force_n"]), "source": g["source"]}
+        return {"type": g.name, "configuration": np.array([g.max_opening_m / 2.0]),
+                "max_opening": float(g.max_opening_m), "force": float(g.force_n), "source": g.source}
 
 
 def rejected_attempts(results: Sequence[CandidateResult],
@@ -913,14 +908,11 @@ def simulate_confirmations(scene_xml: Path, candidates: Sequence[Candidate], tri
 
 
 def save_confirmations(out: Path, candidates: Sequence[Candidate], trajectories: Sequence[Trajectory],
-                       prep: Prepared | None = None, *, obj: dict[str, Any] | None = None,
-                       gripper: str | None = None) -> None:
+                       *, obj: ObjectRecord, gripper: str) -> None:
     """``confirmations.json`` (the confirmation candidates, each with ``confirms``) and
     ``confirmations.npz`` (their trials), beside candidates.json and trajectories.npz."""
-    o = prep.obj if prep is not None else (obj or {})
-    g = prep.gripper["name"] if prep is not None else (gripper or "")
-    save_candidates(out / "confirmations.json", list(candidates), object_path=o.get("path", ""), gripper_name=g,
-                    scale=float(o.get("scale", 1.0)))
+    save_candidates(out / "confirmations.json", list(candidates), object_path=obj.path, gripper_name=gripper,
+                    scale=float(obj.scale))
     order = {c.id: i for i, c in enumerate(candidates)}
     save_trajectories(out / "confirmations.npz",
                       sorted(trajectories, key=lambda t: (order.get(t.candidate_id, -1), t.gravity_id)))
@@ -929,7 +921,7 @@ def save_confirmations(out: Path, candidates: Sequence[Candidate], trajectories:
 @dataclass(frozen=True)
 class LoadedRun:
     folder: Path
-    run: dict[str, Any]
+    run: RunRecord
     candidates: list[Candidate]
     trajectories: list[Trajectory]
     confirmations: list[Candidate] = field(default_factory=list)  # discovered poses tried again
@@ -938,7 +930,7 @@ class LoadedRun:
     @property
     def scene_xml(self) -> Path:
         """The run's own copy of its scene MJCF (absolute path)."""
-        p = Path(self.run["scene"]["xml"])
+        p = Path(self.run.scene_xml)
         p = p if p.is_absolute() else self.folder / p
         if not p.is_file():
             raise InputError(f"the scene of run '{self.folder}' is missing ({p}): re-run it with --force")
@@ -946,16 +938,12 @@ class LoadedRun:
 
     @property
     def config(self) -> RunConfig:
-        from pbss_engine.config import from_dict
-
-        return from_dict(RunConfig, self.run["config"])  # type: ignore[no-any-return]
+        return self.run.run_config()
 
 
 def load_run(folder: Path, *, with_qpos: bool = False) -> LoadedRun:
     f = Path(folder)
-    if not (f / "run.json").is_file():
-        raise InputError(f"'{f}' is not a finished PBSS run (no run.json): give the --out folder of `pbss run`")
-    run = json.loads((f / "run.json").read_text())
+    run = read_run_record(f)
     cands = list(load_candidates(f / "candidates.json").candidates)
     trajs = load_trajectories(f / "trajectories.npz", with_qpos=with_qpos)
     conf: list[Candidate] = []
@@ -992,7 +980,7 @@ def rescore_run(
         ids = {c.id for c in missing}
         conf = [c for c in run.confirmations if c.id not in ids] + missing
         conf_trajs = [t for t in run.confirmation_trajectories if t.candidate_id not in ids] + new
-        save_confirmations(Path(folder), conf, conf_trajs, obj=run.run["object"], gripper=run.run["gripper"]["name"])
+        save_confirmations(Path(folder), conf, conf_trajs, obj=run.run.object, gripper=run.run.gripper.name)
         run = replace(run, confirmations=conf, confirmation_trajectories=conf_trajs)
         confirmed = confirm(results, run.candidates, conf, conf_trajs, metric)
     seconds = time.perf_counter() - t0
@@ -1005,8 +993,7 @@ def rescore_run(
         d = Path(folder) / "rescored"
         d.mkdir(exist_ok=True)
         write_results(d / "results.json", results, metric, confirmed=confirmed)
-        obj = run.run["object"]
-        gs = grasp_set(results, obj=obj["path"], scale=obj["scale"], gripper=run.run["gripper"]["name"],
+        gs = grasp_set(results, obj=run.run.object.path, scale=run.run.object.scale, gripper=run.run.gripper.name,
                        confirmed=confirmed)
         write_grasps_xml(d / "grasps.xml", gs)
     return results, changes, seconds

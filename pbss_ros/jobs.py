@@ -19,6 +19,7 @@ import numpy as np
 
 from pbss_engine.config import RunConfig, load_config
 from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.io.run_record import read_run_record
 from pbss_engine.pipeline import Progress, config_digest
 from pbss_ros.protocol import Job, pose_json
 
@@ -95,15 +96,15 @@ class JobRunner:
                                frame=job.frame, cfg=cfg, progress=progress, force=job.force,
                                mode=job.mode,  # type: ignore[arg-type]
                                cache_dir=self.cache_dir, cancel=cancel, source={"via": "ros"})
-        run = json.loads((out / "run.json").read_text())
+        run = read_run_record(out)
         results = json.loads((out / "results.json").read_text())
         payload: dict[str, Any] = {
             "run_dir": str(out.absolute()),
             "cached": cached,
-            "counts": run["counts"],
-            "candidates": run["candidates"],
-            "trials": run["trials"],
-            "object": {"path": run["object"]["path"], "scale": run["object"]["scale"]},
+            "counts": run.counts,
+            "candidates": run.candidates,
+            "trials": run.trials,
+            "object": {"path": run.object.path, "scale": run.object.scale},
             "gripper": {"name": gripper.name, "source": gripper.source,
                         "max_opening_m": gripper.geometry.max_opening, "force_n": gripper.force_n},
         }
@@ -113,7 +114,7 @@ class JobRunner:
             payload["results"] = [{"index": i, "id": c["id"], "outcome": c["outcome"], "score": c["score"],
                                    "width": c["width"], "mode": c["mode"]}
                                   for i, c in enumerate(results["candidates"])]
-        return Reply(payload, out, gripper, Path(run["object"]["path"]), float(run["object"]["scale"]))
+        return Reply(payload, out, gripper, Path(run.object.path), run.object.scale)
 
     def _grasps(self, out: Path, gripper: Gripper, limit: int) -> dict[str, Any]:
         """The valid grasps, best score first: g_ref and each conventional frame of the gripper."""

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from pbss_engine.errors import InputError, PbssError
+from pbss_engine.io.run_record import RunRecord, read_run_record
 from pbss_engine.metric import HELD_M, HELD_RAD, OUTCOME_RANK, MetricConfig, Outcome, explain
 
 OUTCOMES: tuple[str, ...] = tuple(o.value for o in Outcome)
@@ -165,29 +166,28 @@ def _partial_summary(d: Path, parts: dict[Path, tuple[float, list[Any]]] | None 
 
 
 def _finished_summary(d: Path) -> dict[str, Any]:
-    run = json.loads((d / "run.json").read_text())
-    t = run.get("timings_s", {})
+    run = read_run_record(d)
     return {
         "status": "done",
-        "object": Path(str(run.get("object", {}).get("path", "?"))).name,
-        "gripper": run.get("gripper", {}).get("name", "?"),
-        "counts": run.get("counts", {}),
-        "candidates": run.get("candidates"),
-        "trials": run.get("trials"),
-        "gravity": len(run.get("config", {}).get("trial", {}).get("gravity", [[0, 0, -1]])),
-        "seconds": t.get("total"),
+        "object": Path(run.object.path).name,
+        "gripper": run.gripper.name,
+        "counts": run.counts,
+        "candidates": run.candidates,
+        "trials": run.trials,
+        "gravity": len(run.config.get("trial", {}).get("gravity", [[0, 0, -1]])),
+        "seconds": run.timings_s.get("total"),
         "date": _mtime(d / "run.json"),
-        "config_digest": run.get("config_digest"),
+        "config_digest": run.config_digest,
         "evaluated": (d / "eval" / "report.json").is_file() or (d / "eval" / "per_grasp.json").is_file(),
-        "metric": run.get("config", {}).get("metric", {}),
+        "metric": run.config.get("metric", {}),
         "validated": _validated_summary(d, run),
     }
 
 
-def _validated_summary(d: Path, run: dict[str, Any]) -> dict[str, Any] | None:
+def _validated_summary(d: Path, run: RunRecord) -> dict[str, Any] | None:
     """A ``pbss validate`` run: the file's format and frame, and (when it carried labels) the saved
     agreement at the run's thresholds; None for a run of PBSS's own candidates."""
-    src = run.get("source") or {}
+    src = run.source or {}
     if src.get("kind") != "validate":
         return None
     out: dict[str, Any] = {"format": src.get("format"), "frame": src.get("file_frame") or src.get("frame"),
@@ -289,7 +289,7 @@ class RunIndex:
     """
 
     folder: Path
-    run: dict[str, Any] = field(repr=False)
+    run: RunRecord = field(repr=False)
     metric: MetricConfig
     ids: list[str] = field(repr=False)
     modes: list[str] = field(repr=False)
@@ -434,7 +434,7 @@ class RunIndex:
         lab = self.relabel(self.metric)
         cand_out = self.candidate_outcomes(lab)
         why = self.reasons(lab["code"])
-        grav = self.run.get("config", {}).get("trial", {}).get("gravity", [[0.0, 0.0, -1.0]])
+        grav = self.run.config.get("trial", {}).get("gravity", [[0.0, 0.0, -1.0]])
         rows = []
         for i in range(self.trial_count):
             c = int(self.cand[i])
@@ -534,11 +534,11 @@ def _per_grasp(f: Path, ids: Sequence[str]) -> tuple[np.ndarray | None, np.ndarr
     return off, surv
 
 
-def _file_labels(f: Path, run: dict[str, Any], ids: Sequence[str], saved: Sequence[str]) -> np.ndarray | None:
+def _file_labels(f: Path, run: RunRecord, ids: Sequence[str], saved: Sequence[str]) -> np.ndarray | None:
     """A validated run's own labels per candidate (1 success, 0 failure, -1 unknown) from
     ``agreement.json``: its ``labels``, or for a file written before them, PBSS's saved outcome
     flipped where it is listed as a disagreement (unknown for unstable trials)."""
-    if (run.get("source") or {}).get("kind") != "validate":
+    if (run.source or {}).get("kind") != "validate":
         return None
     try:
         a = json.loads((f / "agreement.json").read_text())
@@ -609,7 +609,6 @@ def _raw_candidates(f: Path) -> list[dict[str, Any]]:
 
 def index_run(folder: Path) -> RunIndex:
     """Index a finished run folder; a damaged one raises :class:`InputError` naming what is wrong."""
-    from pbss_engine.config import RunConfig, from_dict
 
     f = Path(folder)
     if not (f / "run.json").is_file():
@@ -617,8 +616,8 @@ def index_run(folder: Path) -> RunIndex:
             raise InputError(f"run '{f.name}' is still being written: its trials appear when it ends")
         raise InputError(f"'{f.name}' is not a finished PBSS run (no run.json)")
     try:
-        run = json.loads((f / "run.json").read_text())
-        cfg: RunConfig = from_dict(RunConfig, run["config"])
+        run = read_run_record(f)
+        cfg = run.run_config()
     except (OSError, ValueError, KeyError, TypeError, PbssError) as e:
         raise InputError(f"run '{f.name}' is damaged: run.json cannot be read ({type(e).__name__}: {e})") from None
     p = f / "trajectories.npz"
@@ -712,15 +711,14 @@ class ReplaySource:
     """A run's scene, trial protocol and saved states, loaded once, to serve trials one at a time."""
 
     def __init__(self, index: RunIndex) -> None:
-        from pbss_engine.config import RunConfig, from_dict
         from pbss_engine.scene import load_scene
         from pbss_viz.replay import StateReplayer
 
         self.index = index
         f = index.folder
-        cfg: RunConfig = from_dict(RunConfig, index.run["config"])
+        cfg = index.run.run_config()
         self.cfg = cfg
-        xml = Path(index.run["scene"]["xml"])
+        xml = Path(index.run.scene_xml)
         xml = xml if xml.is_absolute() else f / xml
         if not xml.is_file():
             raise InputError(f"the scene of run '{f.name}' is missing ({xml.name}): re-run it with --force")
@@ -880,21 +878,20 @@ def compare(a: RunIndex, b: RunIndex, name_a: str, name_b: str) -> dict[str, Any
 
     common = [i for i in a.ids if i in ob]
     differ = [{"id": i, "a": oa[i], "b": ob[i]} for i in common if oa[i] != ob[i]]
-    return {"a": {"run": name_a, "counts": counts(oa), "candidates": len(oa), "gripper": a.run.get("gripper", {}).get("name"),
-                  "object": Path(str(a.run.get("object", {}).get("path", "?"))).name},
-            "b": {"run": name_b, "counts": counts(ob), "candidates": len(ob), "gripper": b.run.get("gripper", {}).get("name"),
-                  "object": Path(str(b.run.get("object", {}).get("path", "?"))).name},
+    return {"a": {"run": name_a, "counts": counts(oa), "candidates": len(oa), "gripper": a.run.gripper.name,
+                  "object": Path(a.run.object.path).name},
+            "b": {"run": name_b, "counts": counts(ob), "candidates": len(ob), "gripper": b.run.gripper.name,
+                  "object": Path(b.run.object.path).name},
             "common": len(common), "only_a": len(oa) - len(common), "only_b": len(ob) - len(common),
             "differ": differ}
 
 
 def save_config(idx: RunIndex, metric: MetricConfig) -> Path:
     """Write the run's config with ``metric`` as ``<run>/app/config.json`` (loads with ``--config``)."""
-    from pbss_engine.config import RunConfig, from_dict
     from pbss_engine.config import save_config as dumps
     from pbss_engine.fileio import atomic_write_bytes
 
-    cfg: RunConfig = from_dict(RunConfig, idx.run["config"])
+    cfg = idx.run.run_config()
     out = idx.folder / "app" / "config.json"
     out.parent.mkdir(exist_ok=True)
     atomic_write_bytes(out, dumps(replace(cfg, metric=metric)).encode())

@@ -115,18 +115,17 @@ class LiveSession:
 
     def _start_folder(self, source: Any, candidates: Sequence[Any], out: Path) -> None:
         """A run folder for the session: the source run's config, object, gripper and scene copy."""
-        from pbss_engine.config import RunConfig, from_dict
+        from pbss_engine.io.run_record import RunRecord
         from pbss_engine.pipeline import Prepared, RunFolder
 
-        run = source.index.run
-        cfg: RunConfig = replace(from_dict(RunConfig, run["config"]), out=str(out), mode="interactive")
+        run = RunRecord.from_json(source.index.run)
+        cfg = replace(run.run_config(), out=str(out), mode="interactive")
         scene_dir = source.index.folder / "scene"
         prep = Prepared(
-            cfg=cfg, candidates=tuple(candidates), obj=run["object"], gripper=run["gripper"],
-            scene_xml=str(source.scene.xml_path),
-            scene={k: v for k, v in run["scene"].items() if k not in ("xml", "cache_xml")},
+            cfg=cfg, candidates=tuple(candidates), obj=run.object, gripper=run.gripper,
+            scene_xml=str(source.scene.xml_path), scene=run.scene,
             scene_files={p.name: p.read_bytes() for p in sorted(scene_dir.iterdir()) if p.is_file()},
-            timings={k: float(run.get("timings_s", {}).get(k, 0.0)) for k in ("sampling", "scene", "decomposition")},
+            timings={k: run.timings_s.get(k, 0.0) for k in ("sampling", "scene", "decomposition")},
         )
         self._prep = prep
         self._folder = RunFolder(out, cfg)

@@ -131,8 +131,8 @@ class App:
             head = {"run": run, "metric": _metric(idx.metric), "candidates": len(idx.ids),
                     "evaluated": idx.eval_report is not None or idx.survived is not None,
                     "eval": _eval_summary(idx.eval_report), "survivors_known": idx.survived is not None,
-                    "gravity": idx.run.get("config", {}).get("trial", {}).get("gravity"),
-                    "source": idx.run.get("source"),
+                    "gravity": idx.run.config.get("trial", {}).get("gravity"),
+                    "source": idx.run.source,
                     "agreement": idx.agreement(idx.candidate_outcomes(idx.relabel(idx.metric))),
                     "agreement_saved": saved_agreement(idx)}
             if fmt == "columns":

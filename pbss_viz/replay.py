@@ -23,6 +23,7 @@ import numpy as np
 
 from pbss_engine.config import RunConfig
 from pbss_engine.errors import InputError
+from pbss_engine.io.run_record import RunRecord
 from pbss_engine.metric import MetricConfig, Outcome, Score, score_poses
 from pbss_engine.pipeline import CandidateResult, load_run, score_candidates
 from pbss_engine.sampling import Candidate
@@ -52,7 +53,7 @@ class TrialView:
 @dataclass(frozen=True)
 class RunReplay:
     folder: Path
-    run: dict[str, object] = field(repr=False)
+    run: RunRecord = field(repr=False)
     config: RunConfig = field(repr=False)
     scene: Scene = field(repr=False)
     candidates: list[Candidate] = field(repr=False)

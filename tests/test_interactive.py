@@ -172,7 +172,7 @@ def test_run_mode_interactive_saves_a_run_folder(runs: dict[str, Path], tmp_path
         assert (out / name).is_file(), name
     assert not (out / "parts").exists()
     run = load_run(out)
-    assert run.run["counts"]["good"] == 2 and run.run["trials"] == 2 and run.run["config"]["mode"] == "interactive"
+    assert run.run.counts["good"] == 2 and run.run.trials == 2 and run.run.config["mode"] == "interactive"
     assert len(json.loads((out / "results.json").read_text())["candidates"]) == 2
     replay = load_replay(out)  # it replays like any run (the app lists it)
     assert [t.outcome.value for t in replay.trials] == ["good", "good"] and len(replay.trials[0].trajectory.qpos) > 10

@@ -65,7 +65,8 @@ def test_validate_writes_a_normal_run(validated: Path) -> None:
     assert [c.id for c in run.candidates] == [f"v{i:05d}" for i in range(len(CASES))]
     res = json.loads((validated / "results.json").read_text())["candidates"]
     assert [r["outcome"] for r in res] == [c[2] for c in CASES]
-    assert run.run["source"]["kind"] == "validate" and run.run["source"]["frame"] == "acronym"
+    assert run.run.source is not None
+    assert run.run.source["kind"] == "validate" and run.run.source["frame"] == "acronym"
     for name in ("grasps.xml", "grasps.h5", "grasps.npz", "trajectories.npz", "candidates.json", "scene/scene.xml"):
         assert (validated / name).is_file(), name
     # the closing width is measured from the mesh: 60 mm across ±Y, 40 mm across ±X

@@ -4,7 +4,6 @@ files (the library: :mod:`pbss_engine.interchange`)."""
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +32,9 @@ def add_command(sub: Any) -> None:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
+    from pbss_engine.errors import InputError
     from pbss_engine.interchange import export_dataset, export_run
+    from pbss_engine.io.run_record import read_run_record
 
     folder = Path(args.run_dir)
     kw = {"mesh_root": args.mesh_root, "frame": args.frame, "with_discovered": args.discovered}
@@ -44,8 +45,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     out = args.out
     if out is None:
         try:
-            stem = Path(json.loads((folder / "run.json").read_text())["object"]["path"]).stem
-        except (OSError, ValueError, KeyError):
+            stem = Path(read_run_record(folder).object.path).stem
+        except InputError:
             stem = "grasps"
         out = folder / "export" / f"{stem}.{'h5' if args.fmt == 'acronym' else 'json'}"
     Path(out).parent.mkdir(parents=True, exist_ok=True)
