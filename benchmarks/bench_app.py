@@ -42,10 +42,11 @@ def make_run(base: Path, trials: int, seed: int = 0) -> Path:
     import trimesh
 
     from pbss_engine.config import load_config
+    from pbss_engine.io.candidates import load_candidates, save_candidates
+    from pbss_engine.io.results import write_results
+    from pbss_engine.io.trajectories import load_trajectories, save_trajectories
     from pbss_engine.metric import MetricConfig
-    from pbss_engine.pipeline import run_pipeline, score_candidates, write_results
-    from pbss_engine.sampling import load_candidates, save_candidates
-    from pbss_engine.store import load_trajectories, save_trajectories
+    from pbss_engine.pipeline import run_pipeline, score_candidates
 
     small = base / "small"
     if not (small / "run.json").is_file():

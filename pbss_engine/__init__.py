@@ -12,8 +12,9 @@ The Python API (``pbss_engine.api``, documented in docs/api.md)::
 
 The other names below are the stages, for scripts that need one of them alone. Stages, one module each: ``mesh`` (load, units, repair, CoACD), ``gripper`` (registry, import),
 ``sampling`` (GPD-style candidates), ``scene`` (MjSpec → MjModel), ``trial`` (simulation →
-trajectories), ``metric`` (trajectories → scores and outcomes), ``export`` (XML and npz),
-``pipeline`` (the whole run), ``evaluate`` (the paper's metrics), ``frames`` / ``interchange`` /
+trajectories), ``metric`` (trajectories → scores and outcomes), ``io`` (every file a run reads
+and writes, one module per format: candidates, trajectories, results, grasps, confirmations, run
+record), ``pipeline`` (the whole run), ``evaluate`` (the paper's metrics), ``frames`` / ``interchange`` /
 ``validate`` (other tools' grasp files, ``pbss validate`` and ``pbss export``).
 """
 
@@ -45,8 +46,8 @@ _LAZY = {
     "LocalExecutor": "pbss_engine.executors",
     "RayExecutor": "pbss_engine.executors",
     "make_executor": "pbss_engine.executors",
-    "read_grasps_h5": "pbss_engine.export",
-    "write_grasps_h5": "pbss_engine.export",
+    "read_grasps_h5": "pbss_engine.io.grasps",
+    "write_grasps_h5": "pbss_engine.io.grasps",
     "ExternalGrasps": "pbss_engine.interchange",
     "export_run": "pbss_engine.interchange",
     "read_grasps": "pbss_engine.interchange",
@@ -58,7 +59,7 @@ _LAZY = {
     "Cancelled": "pbss_engine.errors",
     "CacheError": "pbss_engine.errors",
     "run_candidates": "pbss_engine.pipeline",
-    "CandidateResult": "pbss_engine.pipeline",
+    "CandidateResult": "pbss_engine.io.results",
     "RunObserver": "pbss_engine.pipeline",
     "load_run": "pbss_engine.pipeline",
     "rescore_run": "pbss_engine.pipeline",
@@ -68,8 +69,8 @@ _LAZY = {
     "ConfigError": "pbss_engine.errors",
     "DecompositionConfig": "pbss_engine.mesh",
     "GRAVITY_SETS": "pbss_engine.trial",
-    "Grasp": "pbss_engine.export",
-    "GraspSet": "pbss_engine.export",
+    "Grasp": "pbss_engine.io.grasps",
+    "GraspSet": "pbss_engine.io.grasps",
     "Gripper": "pbss_engine.gripper",
     "GripperError": "pbss_engine.errors",
     "HandGeometry": "pbss_engine.gripper",
@@ -91,17 +92,17 @@ _LAZY = {
     "TrialRunner": "pbss_engine.trial",
     "decompose": "pbss_engine.mesh",
     "gripper_names": "pbss_engine.gripper",
-    "load_candidates": "pbss_engine.sampling",
+    "load_candidates": "pbss_engine.io.candidates",
     "load_config": "pbss_engine.config",
     "load_gripper": "pbss_engine.gripper",
     "load_mesh": "pbss_engine.mesh",
     "load_scene": "pbss_engine.scene",
     "prepare_scene": "pbss_engine.scene",
-    "read_grasps_xml": "pbss_engine.export",
+    "read_grasps_xml": "pbss_engine.io.grasps",
     "sample_candidates": "pbss_engine.sampling",
-    "save_candidates": "pbss_engine.sampling",
+    "save_candidates": "pbss_engine.io.candidates",
     "score_poses": "pbss_engine.metric",
-    "write_grasps_xml": "pbss_engine.export",
+    "write_grasps_xml": "pbss_engine.io.grasps",
 }
 
 

@@ -26,6 +26,8 @@ import numpy as np
 import numpy.typing as npt
 
 from pbss_engine.errors import ConfigError, InputError
+from pbss_engine.io.grasps import read_grasps_npz
+from pbss_engine.io.results import read_results
 from pbss_engine.io.run_record import read_run_record
 from pbss_engine.metric import MetricConfig
 from pbss_engine.pipeline import (
@@ -206,19 +208,15 @@ def open_run(folder: str | os.PathLike[str]) -> Run:
     f = Path(folder)
     record = read_run_record(f)
     info = record.to_json()
-    results_json = json.loads((f / "results.json").read_text())
-    metric = MetricConfig(**results_json["metric"])
-    attempts = Grasps.from_rows([
-        (str(c["id"]), str(c["outcome"]), str(c["mode"]), float(c["score"]), float(c["width"]),
-         Pose.from_json(c["object_in_gripper"])) for c in results_json["candidates"]
-    ])
-    with np.load(f / "grasps.npz") as z:
-        grasps = Grasps(id=z["id"].astype(str), outcome=z["kind"].astype(str), mode=z["mode"].astype(str),
-                        score=z["score"].astype(float), width=z["width"].astype(float),
-                        gripper_in_object=z["gripper_in_object"].reshape(-1, 4, 4),
-                        object_in_gripper=z["object_in_gripper"].reshape(-1, 4, 4))
+    saved = read_results(f / "results.json")
+    metric = saved.metric
+    attempts = Grasps.from_rows([(c.id, c.outcome.value, c.mode, c.score, c.width, c.object_in_gripper)
+                                 for c in saved.candidates])
+    z = read_grasps_npz(f / "grasps.npz")
+    grasps = Grasps(id=z.id, outcome=z.kind, mode=z.mode, score=z.score, width=z.width,
+                    gripper_in_object=z.gripper_in_object, object_in_gripper=z.object_in_gripper)
     return Run(folder=f, object=Path(record.object.path), scale=record.object.scale,
-               gripper=record.gripper.name, metric=metric, counts=dict(results_json["counts"]),
+               gripper=record.gripper.name, metric=metric, counts=dict(saved.counts),
                grasps=grasps, attempts=attempts, info=info)
 
 
@@ -314,7 +312,7 @@ class Dataset:
         pos_x, pos_y, pos_z [m] and quat_w, quat_x, quat_y, quat_z: the gripper (``g_ref``) in
         the object's frame.
         """
-        from pbss_engine.export import TABLE_COLUMNS, read_grasps_h5, table_rows
+        from pbss_engine.io.grasps import TABLE_COLUMNS, read_grasps_h5, table_rows
 
         rows: list[tuple[object, ...]] = []
         for o in self.info["objects"]:

@@ -30,8 +30,8 @@ from pbss_engine import __version__
 from pbss_engine.config import ExecutorName, RunConfig
 from pbss_engine.errors import InputError, PbssError
 from pbss_engine.executors import Executor, describe, unwrap
-from pbss_engine.export import read_grasps_h5, table_rows, write_table
 from pbss_engine.fileio import atomic_write_bytes
+from pbss_engine.io.grasps import read_grasps_h5, table_rows, write_table
 from pbss_engine.io.run_record import read_run_record
 from pbss_engine.mesh import MESH_SUFFIXES
 from pbss_engine.pipeline import Prepared, RunFolder, config_digest, finished_digest

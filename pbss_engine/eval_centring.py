@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from pbss_engine.export import Grasp
 from pbss_engine.gripper import Gripper, HandGeometry
+from pbss_engine.io.grasps import Grasp
 
 
 @dataclass(frozen=True)

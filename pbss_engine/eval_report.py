@@ -15,8 +15,8 @@ from pbss_engine import __version__
 from pbss_engine.errors import MissingDependencyError
 from pbss_engine.eval_similarity import SimilarityConfig
 from pbss_engine.evaluate import ObjectEval, per_grasp_dict, report_dict
-from pbss_engine.export import GraspSet, write_grasps_xml
 from pbss_engine.fileio import atomic_write_bytes
+from pbss_engine.io.grasps import GraspSet, write_grasps_xml
 
 DEFINITIONS = """\
 ## Definitions

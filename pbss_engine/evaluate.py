@@ -36,8 +36,8 @@ from pbss_engine.eval_similarity import (
     parse_shape,
     reference_set,
 )
-from pbss_engine.export import Grasp, GraspKind, read_grasps_xml
 from pbss_engine.gripper import HandGeometry
+from pbss_engine.io.grasps import Grasp, GraspKind, read_grasps_xml
 from pbss_engine.io.run_record import is_finished, read_run_record
 from pbss_engine.progress import Reporter
 
@@ -147,8 +147,8 @@ def evaluate_run(
     workers: threads for the robustness trials; 0 = the run's own count.
     """
     from pbss_engine.gripper import load_gripper
+    from pbss_engine.io.candidates import load_candidates
     from pbss_engine.mesh import load_mesh
-    from pbss_engine.sampling import load_candidates
 
     f = Path(folder)
     if not is_finished(f) or not (f / "grasps.xml").is_file():

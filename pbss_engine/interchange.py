@@ -236,7 +236,7 @@ def _read_mgg(p: Path) -> _Raw:
 
 
 def _read_pbss_xml(p: Path) -> _Raw:
-    from pbss_engine.export import read_grasps_xml
+    from pbss_engine.io.grasps import read_grasps_xml
 
     gs = read_grasps_xml(p)
     t = np.array([g.gripper_in_object.as_matrix() for g in gs.grasps]).reshape(-1, 4, 4)
@@ -244,7 +244,7 @@ def _read_pbss_xml(p: Path) -> _Raw:
 
 
 def _read_pbss_h5(p: Path) -> _Raw:
-    from pbss_engine.export import read_grasps_h5
+    from pbss_engine.io.grasps import read_grasps_h5
 
     h = read_grasps_h5(p)
     return _Raw(h.transforms, np.asarray(h.object_in_gripper, np.float64), str(h.obj.get("file") or "") or None,
@@ -256,7 +256,7 @@ def _float(v: object) -> float | None:
 
 
 def _read_candidates(p: Path) -> _Raw:
-    from pbss_engine.sampling import load_candidates
+    from pbss_engine.io.candidates import load_candidates
 
     cf = load_candidates(p)
     t = np.array([c.gripper_in_object.as_matrix() for c in cf.candidates]).reshape(-1, 4, 4)
@@ -378,7 +378,7 @@ def run_rows(run_dir: Path, *, with_discovered: bool = False) -> ExportRows:
     if not (folder / "run.json").is_file():
         raise InputError(f"'{folder}' is not a finished PBSS run (no run.json): give the --out folder of "
                          "`pbss run` or `pbss validate`")
-    from pbss_engine.sampling import load_candidates
+    from pbss_engine.io.candidates import load_candidates
 
     cands = load_candidates(folder / "candidates.json").candidates
     res = {c["id"]: c for c in json.loads((folder / "results.json").read_text())["candidates"]}

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from pbss_engine.errors import GripperError
-from pbss_engine.mesh import atomic_write_bytes
+from pbss_engine.fileio import atomic_write_bytes
 
 _LIMITS_M = (0.001, 0.5)  # every length: 1 mm to 50 cm
 

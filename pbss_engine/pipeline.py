@@ -28,9 +28,27 @@ import numpy as np
 from pbss_engine import __version__
 from pbss_engine.config import RunConfig, save_config
 from pbss_engine.errors import Cancelled, InputError, MeshError
-from pbss_engine.export import Grasp, GraspKind, GraspSet, write_grasps_h5, write_grasps_npz, write_grasps_xml
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.io.candidates import load_candidates, save_candidates
+from pbss_engine.io.confirmations import load_confirmations, save_confirmations
+from pbss_engine.io.grasps import (
+    Grasp,
+    GraspKind,
+    GraspSet,
+    write_grasps_h5,
+    write_grasps_npz,
+    write_grasps_xml,
+)
+from pbss_engine.io.results import (
+    CONFIRM_SUFFIX,
+    CandidateResult,
+    Confirmation,
+    confirmation_counts,
+    count_outcomes,
+    read_results,
+    write_results,
+)
 from pbss_engine.io.run_record import (
     GripperRecord,
     MachineRecord,
@@ -40,6 +58,7 @@ from pbss_engine.io.run_record import (
     read_run_record,
     write_run_record,
 )
+from pbss_engine.io.trajectories import load_trajectories, save_trajectories
 from pbss_engine.mesh import (
     MASS_METHODS,
     ObjectMesh,
@@ -48,12 +67,11 @@ from pbss_engine.mesh import (
     mass_refusal,
     mass_trust,
 )
-from pbss_engine.metric import Explanation, MetricConfig, Outcome, Score, explain, score_poses, worst
+from pbss_engine.metric import MetricConfig, Outcome, explain, score_poses, worst
 from pbss_engine.progress import Reporter, task
-from pbss_engine.sampling import Candidate, GraspMode, load_candidates, sample_candidates, save_candidates
+from pbss_engine.sampling import Candidate, sample_candidates
 from pbss_engine.scene import PhysicsConfig, Scene, load_scene, prepare_scene
 from pbss_engine.sim.interface import PhysicsBackend
-from pbss_engine.store import load_trajectories, save_trajectories
 from pbss_engine.transforms import Pose
 from pbss_engine.trial import Trajectory, TrialConfig, TrialRunner, run_in_worker
 
@@ -88,70 +106,6 @@ class FanoutObserver:
     def on_end(self, summary: RunSummary) -> None:
         for o in self.observers:
             o.on_end(summary)
-
-
-@dataclass(frozen=True)
-class CandidateResult:
-    """A candidate's scores per gravity direction and its summary (the worst direction)."""
-
-    candidate_id: str
-    mode: GraspMode
-    width: float
-    object_in_gripper: Pose
-    scores: tuple[Score, ...]
-    worst: int
-    final_pose: Pose  # the worst direction's last recorded pose (the new grasp when discovered)
-    unstable: tuple[str, ...] = ()  # per gravity direction, why its simulation went bad ("" if it did not)
-    explanations: tuple[Explanation, ...] = ()  # per gravity direction, why it is not good (metric.explain)
-
-    @property
-    def outcome(self) -> Outcome:
-        return self.scores[self.worst].outcome
-
-    @property
-    def score(self) -> float:
-        return self.scores[self.worst].score
-
-    def to_json(self) -> dict[str, Any]:
-        """The candidate as ``results.json`` lists it; ``unstable`` keys appear only where a
-        simulation went bad (the worst direction's reason at the top, each direction's in
-        ``per_gravity``)."""
-        reasons = self.unstable or ("",) * len(self.scores)
-        out = {
-            "id": self.candidate_id,
-            "mode": self.mode,
-            "width": self.width,
-            "object_in_gripper": self.object_in_gripper.to_json(),
-            "outcome": self.outcome.value,
-            "score": self.score,
-            "worst_gravity": self.worst,
-            "final_pose": self.final_pose.to_json(),
-            "per_gravity": [
-                {
-                    "gravity_id": i,
-                    "score": s.score,
-                    "st": s.st,
-                    "sr": s.sr,
-                    "tm": s.tm,
-                    "rm": s.rm,
-                    "second_half": s.second_half,
-                    "outcome": s.outcome.value,
-                    **({"unstable": why} if why else {}),
-                    **({"reason": self.explanations[i].to_json()} if self.explanations else {}),
-                }
-                for i, (s, why) in enumerate(zip(self.scores, reasons, strict=True))
-            ],
-        }
-        if self.explanations:
-            out["reason"] = self.explanations[self.worst].to_json()
-        if self.outcome is Outcome.UNSTABLE:
-            out["unstable"] = reasons[self.worst]
-        return out
-
-    @property
-    def reason(self) -> str:
-        """Why the worst gravity direction is not good ("" when good, or not explained)."""
-        return self.explanations[self.worst].reason.value if self.explanations else ""
 
 
 def score_candidates(
@@ -189,13 +143,6 @@ def score_candidates(
     return out
 
 
-def count_outcomes(results: Sequence[CandidateResult]) -> dict[str, int]:
-    counts = {o.value: 0 for o in Outcome}
-    for r in results:
-        counts[r.outcome.value] += 1
-    return counts
-
-
 # -- confirmation of discovered grasps -----------------------------------------------------------
 #
 # A discovered grasp is the pose the object settled into after it moved; it is never trusted as it
@@ -204,8 +151,6 @@ def count_outcomes(results: Sequence[CandidateResult]) -> dict[str, int]:
 # pinned at the settled pose). It is written as a grasp only when that confirmation trial is good.
 # Confirmations live apart from the sampled candidates (``confirmations.json`` and
 # ``confirmations.npz`` in a run folder), so everything that reads candidates.json is unchanged.
-
-CONFIRM_SUFFIX = "d"
 
 
 def confirmation_candidates(results: Sequence[CandidateResult], candidates: Sequence[Candidate]) -> list[Candidate]:
@@ -217,27 +162,6 @@ def confirmation_candidates(results: Sequence[CandidateResult], candidates: Sequ
         for r in results
         if r.outcome is Outcome.DISCOVERED
     ]
-
-
-@dataclass(frozen=True)
-class Confirmation:
-    """A discovered grasp and its confirmation trial's result (None: the confirmation was not simulated)."""
-
-    discovered_id: str  # the candidate whose trial discovered the pose
-    result: CandidateResult | None
-
-    @property
-    def confirmed(self) -> bool:
-        return self.result is not None and self.result.outcome is Outcome.GOOD
-
-    @property
-    def why(self) -> str:
-        """"" when confirmed, else why not: "not simulated" or the confirmation's outcome and reason."""
-        if self.result is None:
-            return "not simulated"
-        if self.confirmed:
-            return ""
-        return f"confirmation {self.result.outcome.value}" + (f" ({self.result.reason})" if self.result.reason else "")
 
 
 def _same_pose(a: Pose, b: Pose) -> bool:
@@ -269,17 +193,6 @@ def missing_confirmations(results: Sequence[CandidateResult], candidates: Sequen
     """The confirmation candidates of ``results`` whose trials were not simulated."""
     return [c for c in confirmation_candidates(results, candidates)
             if confirmed[c.id[: -len(CONFIRM_SUFFIX)]].result is None]
-
-
-def confirmation_counts(confirmed: dict[str, Confirmation]) -> dict[str, Any]:
-    """run.json's ``confirmation``: discovered, confirmed, and the unconfirmed ones by reason."""
-    why: dict[str, int] = {}
-    for c in confirmed.values():
-        if not c.confirmed:
-            why[c.why] = why.get(c.why, 0) + 1
-    n_ok = sum(c.confirmed for c in confirmed.values())
-    return {"discovered": len(confirmed), "confirmed": n_ok, "unconfirmed": len(confirmed) - n_ok,
-            "unconfirmed_by_reason": dict(sorted(why.items()))}
 
 
 def grasp_set(results: Sequence[CandidateResult], *, obj: str, scale: float, gripper: str,
@@ -875,47 +788,12 @@ def _counts_text(counts: dict[str, int]) -> str:
     return " ".join(f"{k} {counts[k]}" for k in order if k in counts and (counts[k] or k in ("good", "bad")))
 
 
-def write_results(path: Path, results: Sequence[CandidateResult], metric: MetricConfig,
-                  *, confirmed: dict[str, Confirmation] | None = None) -> None:
-    """``results.json``: every candidate's scores, outcome and reason; a discovered candidate links
-    to its confirmation (``confirmation``: id, confirmed, why not, and the confirmation trial's own
-    result, whose ``confirms`` names the candidate)."""
-    from pbss_engine.config import to_jsonable
-
-    rows = []
-    for r in results:
-        row = r.to_json()
-        c = (confirmed or {}).get(r.candidate_id)
-        if c is not None:
-            row["confirmation"] = {
-                "id": r.candidate_id + CONFIRM_SUFFIX, "confirmed": c.confirmed, "why_not": c.why,
-                "result": None if c.result is None else {**c.result.to_json(), "confirms": r.candidate_id},
-            }
-        rows.append(row)
-    data: dict[str, Any] = {"metric": to_jsonable(metric), "counts": count_outcomes(results)}
-    if confirmed is not None:
-        data["confirmation"] = confirmation_counts(confirmed)
-    data["candidates"] = rows
-    atomic_write_bytes(Path(path), json.dumps(data, indent=1).encode())
-
-
 def simulate_confirmations(scene_xml: Path, candidates: Sequence[Candidate], trial: TrialConfig, *,
                            workers: int) -> list[Trajectory]:
     """The confirmation trials of ``candidates`` in the run's own copy of its scene."""
     if not candidates:
         return []
     return simulate(load_scene(scene_xml), candidates, trial, workers=workers)
-
-
-def save_confirmations(out: Path, candidates: Sequence[Candidate], trajectories: Sequence[Trajectory],
-                       *, obj: ObjectRecord, gripper: str) -> None:
-    """``confirmations.json`` (the confirmation candidates, each with ``confirms``) and
-    ``confirmations.npz`` (their trials), beside candidates.json and trajectories.npz."""
-    save_candidates(out / "confirmations.json", list(candidates), object_path=obj.path, gripper_name=gripper,
-                    scale=float(obj.scale))
-    order = {c.id: i for i, c in enumerate(candidates)}
-    save_trajectories(out / "confirmations.npz",
-                      sorted(trajectories, key=lambda t: (order.get(t.candidate_id, -1), t.gravity_id)))
 
 
 @dataclass(frozen=True)
@@ -946,11 +824,7 @@ def load_run(folder: Path, *, with_qpos: bool = False) -> LoadedRun:
     run = read_run_record(f)
     cands = list(load_candidates(f / "candidates.json").candidates)
     trajs = load_trajectories(f / "trajectories.npz", with_qpos=with_qpos)
-    conf: list[Candidate] = []
-    conf_trajs: list[Trajectory] = []
-    if (f / "confirmations.json").is_file() and (f / "confirmations.npz").is_file():  # older runs have none
-        conf = list(load_candidates(f / "confirmations.json").candidates)
-        conf_trajs = load_trajectories(f / "confirmations.npz", with_qpos=with_qpos)
+    conf, conf_trajs = load_confirmations(f, with_qpos=with_qpos)  # older runs have none
     return LoadedRun(f, run, cands, trajs, conf, conf_trajs)
 
 
@@ -969,8 +843,7 @@ def rescore_run(
     """
     run = folder if isinstance(folder, LoadedRun) else load_run(folder)
     folder = run.folder
-    old = json.loads((Path(folder) / "results.json").read_text())
-    old_out = {c["id"]: c["outcome"] for c in old["candidates"]}
+    old_out = read_results(Path(folder) / "results.json").outcomes
     t0 = time.perf_counter()
     results = score_candidates(run.candidates, run.trajectories, metric)
     confirmed = confirm(results, run.candidates, run.confirmations, run.confirmation_trajectories, metric)

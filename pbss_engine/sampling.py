@@ -37,11 +37,8 @@ from __future__ import annotations
 
 import hashlib
 import itertools
-import json
-import os
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
-from pathlib import Path
 from typing import Any, Literal, TypeVar, cast, get_args
 
 import numba
@@ -52,7 +49,6 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from pbss_engine.errors import ConfigError, InputError
-from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.gripper import HandGeometry
 from pbss_engine.progress import Reporter, Task, task
 from pbss_engine.transforms import Pose, mat_to_quat
@@ -1393,60 +1389,3 @@ def _candidate_id(mode: GraspMode, key: str, seen: set[str]) -> str:
         cid, n = f"{base}-{n}", n + 1
     seen.add(cid)
     return cid
-
-
-# ---------------------------------------------------------------------------------------------
-# candidates.json
-
-
-def save_candidates(
-    path: str | os.PathLike[str],
-    candidates: list[Candidate] | tuple[Candidate, ...],
-    *,
-    object_path: str,
-    gripper_name: str,
-    scale: float,
-    config: SamplerConfig | None = None,
-) -> Path:
-    """Write candidates.json atomically (:func:`pbss_engine.fileio.atomic_write_bytes`); returns the path."""
-    p = Path(path)
-    doc: dict[str, Any] = {
-        "object": str(object_path),
-        "gripper": gripper_name,
-        "scale": float(scale),
-        "counts": {m: sum(1 for c in candidates if c.mode == m) for m in GRASP_MODES},
-        "candidates": [c.to_json() for c in candidates],
-    }
-    if config is not None:
-        doc["config"] = config.to_json()
-    atomic_write_bytes(p, json.dumps(doc, indent=1).encode())
-    return p
-
-
-@dataclass(frozen=True)
-class CandidateFile:
-    """What candidates.json holds."""
-
-    object: str
-    gripper: str
-    scale: float
-    candidates: tuple[Candidate, ...]
-    config: SamplerConfig | None
-
-
-def load_candidates(path: str | os.PathLike[str]) -> CandidateFile:
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"candidates file '{p}' does not exist: run  pbss sample OBJECT --out {p}  first")
-    try:
-        doc = json.loads(p.read_text())
-        cands = tuple(Candidate.from_json(c) for c in doc["candidates"])
-        return CandidateFile(
-            object=str(doc["object"]),
-            gripper=str(doc["gripper"]),
-            scale=float(doc["scale"]),
-            candidates=cands,
-            config=SamplerConfig.from_json(doc["config"]) if "config" in doc else None,
-        )
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-        raise InputError(f"'{p}' is not a candidates file ({type(e).__name__}: {e})") from None

@@ -23,9 +23,10 @@ from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.frames import check_transforms, gripper_frames, to_gref
 from pbss_engine.gripper import G_REF, HandGeometry
 from pbss_engine.interchange import ExternalGrasps, read_grasps
+from pbss_engine.io.results import CandidateResult
 from pbss_engine.mesh import ObjectMesh
 from pbss_engine.metric import Outcome
-from pbss_engine.pipeline import CandidateResult, Progress, RunObserver, RunSummary, load_inputs, run_stages
+from pbss_engine.pipeline import Progress, RunObserver, RunSummary, load_inputs, run_stages
 from pbss_engine.progress import Reporter
 from pbss_engine.sampling import Candidate, GraspMode
 from pbss_engine.transforms import Pose

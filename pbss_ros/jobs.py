@@ -19,6 +19,8 @@ import numpy as np
 
 from pbss_engine.config import RunConfig, load_config
 from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.io.grasps import read_grasps_npz
+from pbss_engine.io.results import read_results
 from pbss_engine.io.run_record import read_run_record
 from pbss_engine.pipeline import Progress, config_digest
 from pbss_ros.protocol import Job, pose_json
@@ -97,7 +99,7 @@ class JobRunner:
                                mode=job.mode,  # type: ignore[arg-type]
                                cache_dir=self.cache_dir, cancel=cancel, source={"via": "ros"})
         run = read_run_record(out)
-        results = json.loads((out / "results.json").read_text())
+        results = read_results(out / "results.json")
         payload: dict[str, Any] = {
             "run_dir": str(out.absolute()),
             "cached": cached,
@@ -111,32 +113,32 @@ class JobRunner:
         if job.kind == "generate_grasps":
             payload.update(self._grasps(out, gripper, job.max_grasps))
         else:
-            payload["results"] = [{"index": i, "id": c["id"], "outcome": c["outcome"], "score": c["score"],
-                                   "width": c["width"], "mode": c["mode"]}
-                                  for i, c in enumerate(results["candidates"])]
+            payload["results"] = [{"index": i, "id": c.id, "outcome": c.outcome.value, "score": c.score,
+                                   "width": c.width, "mode": c.mode}
+                                  for i, c in enumerate(results.candidates)]
         return Reply(payload, out, gripper, Path(run.object.path), run.object.scale)
 
     def _grasps(self, out: Path, gripper: Gripper, limit: int) -> dict[str, Any]:
         """The valid grasps, best score first: g_ref and each conventional frame of the gripper."""
         from pbss_engine.frames import from_gref, gripper_frames
 
-        z = np.load(out / "grasps.npz")
-        order = np.argsort(-z["score"], kind="stable")
+        z = read_grasps_npz(out / "grasps.npz")
+        order = np.argsort(-z.score, kind="stable")
         if limit:
             order = order[:limit]
         frames = gripper_frames(gripper)
-        conventional = {name: from_gref(z["gripper_in_object"][order], frames.get(name)) for name in frames.frames}
+        conventional = {name: from_gref(z.gripper_in_object[order], frames.get(name)) for name in frames.frames}
         grasps = []
         for k, i in enumerate(order):
             g: dict[str, Any] = {
-                "id": str(z["id"][i]), "outcome": str(z["kind"][i]), "mode": str(z["mode"][i]),
-                "score": float(z["score"][i]), "width": float(z["width"][i]),
-                "gripper_in_object": pose_json(z["gripper_in_object"][i]),
-                "object_in_gripper": pose_json(z["object_in_gripper"][i]),
+                "id": str(z.id[i]), "outcome": str(z.kind[i]), "mode": str(z.mode[i]),
+                "score": float(z.score[i]), "width": float(z.width[i]),
+                "gripper_in_object": pose_json(z.gripper_in_object[i]),
+                "object_in_gripper": pose_json(z.object_in_gripper[i]),
             }
             if conventional:
                 g["gripper_in_object_frames"] = {n: pose_json(t[k]) for n, t in conventional.items()}
             grasps.append(g)
-        return {"grasps_total": len(z["score"]), "grasps": grasps,
+        return {"grasps_total": len(z.score), "grasps": grasps,
                 "frames": {"object": "the mesh file's frame after scaling [m]", "gripper": "g_ref",
                            "conventional": {n: f.doc for n, f in frames.frames.items()}}}

@@ -260,7 +260,9 @@ class PbssNode:
         p = reply.payload
         self._counts.publish(String(data=dumps({"run_dir": p["run_dir"], "counts": p["counts"],
                                                 "candidates": p["candidates"], "trials": p["trials"]})))
-        results = json.loads((reply.run_dir / "results.json").read_text())["candidates"]
+        from pbss_engine.io.results import read_results
+
+        results = [r.row for r in read_results(reply.run_dir / "results.json").candidates]
         stamp = self.node.get_clock().now().to_msg()
         if "grasps" in p:
             arr = PoseArray()

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from pbss_engine.errors import InputError, PbssError
+from pbss_engine.io.results import read_results
 from pbss_engine.io.run_record import RunRecord, read_run_record
 from pbss_engine.metric import HELD_M, HELD_RAD, OUTCOME_RANK, MetricConfig, Outcome, explain
 
@@ -134,9 +135,10 @@ def _mtime(p: Path) -> float:
 def _partial_summary(d: Path, parts: dict[Path, tuple[float, list[Any]]] | None = None) -> dict[str, Any]:
     """A run being written: trials in its parts, candidates, provisional counts (default metric).
     ``parts`` caches each part's trajectories by modification time, so a poll reads only new parts."""
-    from pbss_engine.pipeline import count_outcomes, score_candidates
-    from pbss_engine.sampling import load_candidates
-    from pbss_engine.store import load_trajectories
+    from pbss_engine.io.candidates import load_candidates
+    from pbss_engine.io.results import count_outcomes
+    from pbss_engine.io.trajectories import load_trajectories
+    from pbss_engine.pipeline import score_candidates
 
     info: dict[str, Any] = {"status": "running"}
     try:
@@ -224,7 +226,7 @@ class RunList:
                 if done:  # the run ended: its parts are gone
                     for p in [p for p in self._parts if p.parent.parent == d]:
                         self._parts.pop(p, None)
-        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, PbssError) as e:
             info = {"status": "damaged", "error": f"run.json cannot be read ({type(e).__name__}: {e})"}
         info["run"] = self.roots.name_of(d)
         with self._lock:
@@ -637,11 +639,11 @@ def index_run(folder: Path) -> RunIndex:
     links: dict[str, dict[str, Any]] = {}
     cands: list[dict[str, Any]] = []
     try:
-        res = json.loads((f / "results.json").read_text())
-        cands = [{"id": str(c["id"]), "mode": str(c["mode"]), "width": float(c["width"])} for c in res["candidates"]]
-        saved = {c["id"]: str(o["outcome"]) for c, o in zip(cands, res["candidates"], strict=True)}
-        links = {str(o["id"]): dict(o["confirmation"]) for o in res["candidates"] if isinstance(o.get("confirmation"), dict)}
-    except (OSError, ValueError, KeyError, TypeError):
+        res = read_results(f / "results.json")
+        cands = [{"id": c.id, "mode": c.mode, "width": c.width} for c in res.candidates]
+        saved = res.outcomes
+        links = {c.id: dict(c.row["confirmation"]) for c in res.candidates if c.confirmation is not None}
+    except InputError:
         pass
     known = {c["id"] for c in cands}
     if not cands or any(t not in known for t in tid):
@@ -757,23 +759,15 @@ class ReplaySource:
         """One trial's frames (body poses, phase, contact points and forces) and its plots."""
         import mujoco
 
-        from pbss_engine.export import parse_mode
+        from pbss_engine.io.trajectories import trajectory_at
         from pbss_engine.metric import score_poses
-        from pbss_engine.trial import Trajectory
         from pbss_viz.replay import TrialView, interval_movement, running_scores
 
         i = self._where.get((candidate_id, gravity_id))
         cand = self.candidates.get(candidate_id)
         if i is None or cand is None:
             raise NotFound(f"no trial '{candidate_id}/g{gravity_id}' in this run: the trials table lists them")
-        z = self._z
-        r0, r1 = z["rec_offsets"][i], z["rec_offsets"][i + 1]
-        q0, q1 = z["q_offsets"][i], z["q_offsets"][i + 1]
-        traj = Trajectory(candidate_id=candidate_id, gravity_id=gravity_id, mode=parse_mode(str(z["mode"][i]), where=f"trial {candidate_id}/g{gravity_id}"),
-                          times=z["times"][r0:r1], poses=z["poses"][r0:r1], contacts=z["contacts"][r0:r1],
-                          forces=z["forces"][r0:r1].astype(float), qpos=z["qpos"][q0:q1],
-                          qpos_times=z["qpos_times"][q0:q1], fell=bool(z["fell"][i]), steps=int(z["steps"][i]),
-                          unstable=str(z["unstable"][i]))
+        traj = trajectory_at(self._z, i, where=f"{self.index.folder / 'trajectories.npz'}")
         metric = self.index.metric
         score = score_poses(traj.poses, traj.fell, metric, unstable=bool(traj.unstable))
         view = TrialView(cand, traj, score)

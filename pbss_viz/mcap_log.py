@@ -36,8 +36,9 @@ from numpy.typing import ArrayLike
 
 from pbss_engine.config import RunConfig, to_jsonable
 from pbss_engine.errors import MissingDependencyError
+from pbss_engine.io.results import CandidateResult, count_outcomes
 from pbss_engine.metric import MetricConfig, Outcome
-from pbss_engine.pipeline import CandidateResult, RunSummary, count_outcomes
+from pbss_engine.pipeline import RunSummary
 from pbss_engine.sampling import Candidate
 from pbss_engine.scene import Scene
 from pbss_engine.transforms import wxyz_to_xyzw

@@ -23,9 +23,10 @@ import numpy as np
 
 from pbss_engine.config import RunConfig
 from pbss_engine.errors import InputError
+from pbss_engine.io.results import CandidateResult
 from pbss_engine.io.run_record import RunRecord
 from pbss_engine.metric import MetricConfig, Outcome, Score, score_poses
-from pbss_engine.pipeline import CandidateResult, load_run, score_candidates
+from pbss_engine.pipeline import load_run, score_candidates
 from pbss_engine.sampling import Candidate
 from pbss_engine.scene import Scene, load_scene
 from pbss_engine.trial import CONTROL_SPEC, Trajectory, TrialConfig, TrialRunner

@@ -51,8 +51,9 @@ from typing import Any
 import numpy as np
 
 from pbss_engine.config import RunConfig, to_jsonable
+from pbss_engine.io.results import CandidateResult, count_outcomes
 from pbss_engine.metric import MetricConfig, Outcome
-from pbss_engine.pipeline import CandidateResult, RunSummary, count_outcomes
+from pbss_engine.pipeline import RunSummary
 from pbss_engine.progress import Reporter, task
 from pbss_engine.sampling import Candidate
 from pbss_engine.scene import Scene

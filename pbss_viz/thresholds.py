@@ -17,8 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from pbss_engine.errors import InputError
+from pbss_engine.io.results import CandidateResult, count_outcomes
 from pbss_engine.metric import MetricConfig, Outcome
-from pbss_engine.pipeline import CandidateResult, count_outcomes, score_candidates
+from pbss_engine.pipeline import score_candidates
 from pbss_viz.palette import outcome_hex
 from pbss_viz.replay import RunReplay
 

@@ -28,7 +28,7 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (part / "parts").mkdir(parents=True)
     shutil.copy(runs["run"] / "candidates.json", part / "candidates.json")
     (part / "parts" / "progress.json").write_text('{"config_digest": "x"}')
-    from pbss_engine.store import load_trajectories, save_trajectories
+    from pbss_engine.io.trajectories import load_trajectories, save_trajectories
 
     save_trajectories(part / "parts" / "part_00000.npz", load_trajectories(runs["run"] / "trajectories.npz")[:4])
     from pbss_engine.cli import main
@@ -83,7 +83,7 @@ def test_runs_lists_finished_running_damaged_and_datasets(server: object) -> Non
 
 
 def test_a_run_being_written_updates_live(server: object, served: Path) -> None:
-    from pbss_engine.store import load_trajectories, save_trajectories
+    from pbss_engine.io.trajectories import load_trajectories, save_trajectories
 
     before = {x["run"]: x for x in call(server, "/api/runs")[1]["runs"]}["writing"]  # type: ignore[union-attr]
     trajs = load_trajectories(served / "box" / "trajectories.npz")
@@ -267,7 +267,7 @@ def test_cli_refuses_a_missing_folder(tmp_path: Path) -> None:
 
 
 def test_eval_per_grasp_numbers_join_the_trials(server: object, served: Path) -> None:
-    from pbss_engine.export import read_grasps_xml
+    from pbss_engine.io.grasps import read_grasps_xml
 
     doc = json.loads((served / "box" / "eval" / "per_grasp.json").read_text())
     (obj,) = doc["objects"].values()

@@ -20,8 +20,8 @@ from pbss_engine import batch
 from pbss_engine.config import load_config
 from pbss_engine.errors import InputError, MissingDependencyError
 from pbss_engine.executors import LocalExecutor, make_executor
-from pbss_engine.export import read_grasps_h5, read_grasps_xml
-from pbss_engine.store import load_trajectories
+from pbss_engine.io.grasps import read_grasps_h5, read_grasps_xml
+from pbss_engine.io.trajectories import load_trajectories
 
 pytestmark = pytest.mark.slow  # whole batches, Ray, SIGKILL: ~60 s
 

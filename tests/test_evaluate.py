@@ -33,8 +33,8 @@ from pbss_engine.eval_similarity import (
     shape_mesh,
 )
 from pbss_engine.evaluate import box_stats, time_per_grasp
-from pbss_engine.export import Grasp, GraspKind, read_grasps_xml, write_grasps_xml
 from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.io.grasps import Grasp, GraspKind, read_grasps_xml, write_grasps_xml
 from pbss_engine.mesh import DecompositionConfig, object_from_trimesh
 from pbss_engine.metric import MetricConfig
 from pbss_engine.sampling import Candidate

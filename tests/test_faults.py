@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 import trimesh
 
-from pbss_engine.export import read_grasps_h5
-from pbss_engine.store import load_trajectories
+from pbss_engine.io.grasps import read_grasps_h5
+from pbss_engine.io.trajectories import load_trajectories
 
 pytestmark = pytest.mark.slow  # killed `pbss run` subprocesses: ~20 s
 

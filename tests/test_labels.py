@@ -14,8 +14,8 @@ from pbss_engine import cli, pipeline
 from pbss_engine.config import load_config
 from pbss_engine.demo import demo_mesh, demo_object, real_mug_mesh
 from pbss_engine.errors import MeshError
-from pbss_engine.export import read_grasps_h5, read_grasps_xml
 from pbss_engine.gripper import load_gripper
+from pbss_engine.io.grasps import read_grasps_h5, read_grasps_xml
 from pbss_engine.mesh import mass_properties, mass_trust, object_from_trimesh
 from pbss_engine.metric import HELD_M, HELD_RAD, Outcome, Reason, explain
 from pbss_engine.transforms import axis_angle_quat

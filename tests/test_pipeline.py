@@ -13,9 +13,9 @@ import trimesh
 from pbss_engine import pipeline
 from pbss_engine.config import load_config
 from pbss_engine.errors import Cancelled, ConfigError, InputError
-from pbss_engine.export import read_grasps_xml
+from pbss_engine.io.grasps import read_grasps_xml
+from pbss_engine.io.trajectories import load_trajectories
 from pbss_engine.metric import MetricConfig
-from pbss_engine.store import load_trajectories
 
 
 @pytest.fixture(scope="module")

@@ -11,12 +11,13 @@ import pytest
 import trimesh
 
 from pbss_engine.gripper import load_gripper
+from pbss_engine.io.results import count_outcomes
+from pbss_engine.io.trajectories import load_trajectories, save_trajectories
 from pbss_engine.mesh import object_from_trimesh
 from pbss_engine.metric import OUTCOME_RANK, MetricConfig, Outcome, score_poses
-from pbss_engine.pipeline import count_outcomes, grasp_set, score_candidates
+from pbss_engine.pipeline import grasp_set, score_candidates
 from pbss_engine.sampling import Candidate
 from pbss_engine.scene import PhysicsConfig, Scene, prepare_scene
-from pbss_engine.store import load_trajectories, save_trajectories
 from pbss_engine.transforms import Pose
 from pbss_engine.trial import MAX_OBJECT_SPEED, Trajectory, TrialConfig, TrialRunner
 

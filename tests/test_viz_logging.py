@@ -35,8 +35,8 @@ def build_runs(base: Path) -> dict[str, Path]:
     import trimesh
 
     from pbss_engine.config import load_config
+    from pbss_engine.io.trajectories import load_trajectories, save_trajectories
     from pbss_engine.pipeline import run_pipeline
-    from pbss_engine.store import load_trajectories, save_trajectories
 
     mesh = base / "box.obj"
     trimesh.creation.box((0.04, 0.04, 0.04)).export(mesh)

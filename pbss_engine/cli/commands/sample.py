@@ -25,8 +25,8 @@ def cmd_sample(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from pbss_engine.gripper import load_gripper
+    from pbss_engine.io.candidates import save_candidates
     from pbss_engine.pipeline import prepare_object, sampled_candidates
-    from pbss_engine.sampling import save_candidates
 
     cfg = cli_args.run_config(args)
     gripper = load_gripper(cfg.gripper)

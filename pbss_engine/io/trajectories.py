@@ -1,4 +1,5 @@
-"""Saved trajectories: one compressed ``.npz`` of ragged arrays, written atomically.
+"""``trajectories.npz`` (and ``confirmations.npz``, and a running run's ``parts/*.npz``): every
+trial of a run, one compressed ``.npz`` of ragged arrays, written atomically and read here.
 
 The file's bytes depend only on the trajectories (:func:`pbss_engine.cache.npz_bytes`: no zip
 timestamps), so the same run gives the same file. Format 2 adds ``unstable`` (why a trial's
@@ -7,15 +8,16 @@ simulation went bad, "" for none); format-1 files load with every trial stable.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from pbss_engine.cache import npz_bytes
 from pbss_engine.errors import InputError
-from pbss_engine.export import parse_mode
 from pbss_engine.fileio import atomic_write_bytes
+from pbss_engine.io.candidates import parse_mode
+from pbss_engine.sampling import GRASP_MODES
 from pbss_engine.trial import Trajectory
 
 FORMAT_VERSION = 2
@@ -60,26 +62,30 @@ def load_trajectories(path: Path, *, with_qpos: bool = True) -> list[Trajectory]
         raise InputError(f"no trajectories at '{p}': is this a PBSS run folder?")
     with np.load(p) as z:
         a = {k: z[k] for k in z.files if with_qpos or k not in ("qpos", "qpos_times")}
-    rec, qoff = a["rec_offsets"], a["q_offsets"]
-    unstable = a.get("unstable", np.full(len(a["candidate_id"]), ""))
-    out = []
-    for i, cid in enumerate(a["candidate_id"]):
-        r0, r1 = rec[i], rec[i + 1]
-        q0, q1 = qoff[i], qoff[i + 1]
-        out.append(
-            Trajectory(
-                candidate_id=str(cid),
-                gravity_id=int(a["gravity_id"][i]),
-                mode=parse_mode(str(a["mode"][i]), where=f"trial {cid}/{int(a['gravity_id'][i])} in '{p}'"),
-                times=a["times"][r0:r1],
-                poses=a["poses"][r0:r1],
-                contacts=a["contacts"][r0:r1],
-                forces=a["forces"][r0:r1].astype(float),
-                qpos=a["qpos"][q0:q1] if with_qpos else np.zeros((0, 0), np.float32),
-                qpos_times=a["qpos_times"][q0:q1] if with_qpos else np.zeros(0),
-                fell=bool(a["fell"][i]),
-                steps=int(a["steps"][i]),
-                unstable=str(unstable[i]),
-            )
-        )
-    return out
+    return [trajectory_at(a, i, where=str(p)) for i in range(len(a["candidate_id"]))]
+
+
+def trajectory_at(arrays: Mapping[str, np.ndarray], i: int, *, where: str = "") -> Trajectory:
+    """The ``i``-th trial of a trajectories file's ``arrays`` (all of them, or all but ``qpos`` and
+    ``qpos_times``: then the trial has no replay states)."""
+    a = arrays
+    r0, r1 = a["rec_offsets"][i], a["rec_offsets"][i + 1]
+    cid, gid, mode = str(a["candidate_id"][i]), int(a["gravity_id"][i]), str(a["mode"][i])
+    if mode not in GRASP_MODES:
+        parse_mode(mode, where=f"trial {cid}/g{gid}" + (f" in '{where}'" if where else ""))
+    with_qpos = "qpos" in a
+    q0, q1 = (a["q_offsets"][i], a["q_offsets"][i + 1]) if with_qpos else (0, 0)
+    return Trajectory(
+        candidate_id=cid,
+        gravity_id=gid,
+        mode=mode,  # type: ignore[arg-type]  # checked above
+        times=a["times"][r0:r1],
+        poses=a["poses"][r0:r1],
+        contacts=a["contacts"][r0:r1],
+        forces=a["forces"][r0:r1].astype(float),
+        qpos=a["qpos"][q0:q1] if with_qpos else np.zeros((0, 0), np.float32),
+        qpos_times=a["qpos_times"][q0:q1] if with_qpos else np.zeros(0),
+        fell=bool(a["fell"][i]),
+        steps=int(a["steps"][i]),
+        unstable=str(a["unstable"][i]) if "unstable" in a else "",
+    )

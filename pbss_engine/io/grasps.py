@@ -1,4 +1,6 @@
-"""Datasets: ``grasps.xml`` (PBSS's own format) and ``grasps.npz`` (arrays learners load directly).
+"""Datasets: ``grasps.xml`` (PBSS's own format), ``grasps.npz`` (arrays learners load directly),
+``grasps.h5`` (ACRONYM's layout, with the rejected attempts) and a batch's flat table (CSV or
+Parquet), each written and read here.
 
 Every pose is the object's mesh frame (the mesh file's own origin, after scaling) in ``g_ref``,
 plus its inverse; positions in metres, quaternions wxyz.
@@ -16,7 +18,8 @@ import numpy as np
 
 from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
-from pbss_engine.sampling import GRASP_MODES, GraspMode
+from pbss_engine.io.candidates import parse_mode
+from pbss_engine.sampling import GraspMode
 from pbss_engine.transforms import Pose
 
 FRAME_NOTE = "g_ref: origin at the pad midpoint (fingers closed), +Z fingertips->palm, fingers close along +-Y"
@@ -53,13 +56,6 @@ class GraspKind(str, enum.Enum):
             return cls(value)
         except ValueError:
             raise InputError(f"{where} has kind '{value}': expected one of {', '.join(k.value for k in cls)}") from None
-
-
-def parse_mode(value: str, *, where: str) -> GraspMode:
-    """A grasp mode read from a file; InputError naming the valid ones."""
-    if value not in GRASP_MODES:
-        raise InputError(f"{where} has mode '{value}': expected one of {', '.join(GRASP_MODES)}")
-    return value  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -177,6 +173,41 @@ def write_grasps_npz(path: Path, gs: GraspSet) -> None:
         "scale": np.array(gs.scale),
     }
     atomic_write_bytes(Path(path), npz_bytes(arrays))
+
+
+@dataclass(frozen=True, eq=False)
+class NpzGrasps:
+    """grasps.npz read back, as the arrays it holds: ``object_in_gripper`` and ``gripper_in_object``
+    (n, 4, 4) [m], ``width`` [m] and ``score`` (n,), ``kind``, ``mode``, ``id`` (n,) str."""
+
+    id: np.ndarray
+    kind: np.ndarray
+    mode: np.ndarray
+    score: np.ndarray
+    width: np.ndarray
+    object_in_gripper: np.ndarray
+    gripper_in_object: np.ndarray
+    object: str
+    gripper: str
+    scale: float
+
+    def __len__(self) -> int:
+        return len(self.id)
+
+
+def read_grasps_npz(path: Path) -> NpzGrasps:
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            return NpzGrasps(id=z["id"].astype(str), kind=z["kind"].astype(str), mode=z["mode"].astype(str),
+                             score=z["score"].astype(float), width=z["width"].astype(float),
+                             object_in_gripper=z["object_in_gripper"].reshape(-1, 4, 4),
+                             gripper_in_object=z["gripper_in_object"].reshape(-1, 4, 4),
+                             object=str(z["object"]) if "object" in z.files else "",
+                             gripper=str(z["gripper"]) if "gripper" in z.files else "",
+                             scale=float(z["scale"]) if "scale" in z.files else 1.0)
+    except (OSError, ValueError, KeyError, EOFError) as e:
+        raise InputError(f"cannot read grasps '{p}' ({type(e).__name__}: {e}): is it a PBSS grasps.npz?") from None
 
 
 # -- ACRONYM-style HDF5 and the flat table ---------------------------------------------------------
