@@ -14,13 +14,12 @@ import trimesh
 from pbss_engine.demo import demo_mesh
 from pbss_engine.errors import ConfigError, InputError
 from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.io.candidates import load_candidates, save_candidates
 from pbss_engine.mesh import load_mesh
 from pbss_engine.sampling import (
     Candidate,
     SamplerConfig,
-    load_candidates,
     sample_candidates,
-    save_candidates,
     search_candidates,
 )
 from pbss_engine.transforms import Pose, quat_to_mat

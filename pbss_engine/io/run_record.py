@@ -128,7 +128,7 @@ class MachineRecord:
 @dataclass(frozen=True)
 class RunRecord:
     """What ``run.json`` holds. ``config`` is the config in force as JSON (:meth:`run_config`
-    parses it); ``counts`` per outcome; ``confirmation`` as ``pipeline.confirmation_counts`` gives
+    parses it); ``counts`` per outcome; ``confirmation`` as ``io.results.confirmation_counts`` gives
     it; ``timings_s`` per stage [s]; ``source``: where given candidates came from (``pbss validate``)."""
 
     generator: str
