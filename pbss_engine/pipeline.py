@@ -851,8 +851,11 @@ def rescore_run(
     if simulate_missing and missing:
         new = simulate_confirmations(run.scene_xml, missing, run.config.trial, workers=workers or (os.cpu_count() or 1))
         ids = {c.id for c in missing}
-        conf = [c for c in run.confirmations if c.id not in ids] + missing
-        conf_trajs = [t for t in run.confirmation_trajectories if t.candidate_id not in ids] + new
+        # the file is rewritten whole: its earlier trials with their replay states (a run loaded
+        # without them could not be written beside the new ones, which have them)
+        kept, kept_trajs = load_confirmations(Path(folder), with_qpos=True)
+        conf = [c for c in kept if c.id not in ids] + missing
+        conf_trajs = [t for t in kept_trajs if t.candidate_id not in ids] + new
         save_confirmations(Path(folder), conf, conf_trajs, obj=run.run.object, gripper=run.run.gripper.name)
         run = replace(run, confirmations=conf, confirmation_trajectories=conf_trajs)
         confirmed = confirm(results, run.candidates, conf, conf_trajs, metric)

@@ -363,3 +363,21 @@ def test_results_and_grasps_rewritten_from_the_saved_trials_are_the_run_files(mu
     saved = read_results(mug_run / "results.json")
     assert saved.counts == run.run.counts
     assert [s.id for s in saved.candidates] == [c.id for c in run.candidates]
+
+
+@pytest.mark.slow
+def test_rescore_confirm_rewrites_confirmations_with_their_replay_states(mug_run: Path, tmp_path: Path) -> None:
+    """``pbss rescore --confirm`` on a run that already has confirmations: the new confirmation
+    trials are written beside the earlier ones (before, loading the run without replay states made
+    the rewrite of confirmations.npz fail on mismatched qpos widths)."""
+    import shutil
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(mug_run, run_dir)
+    metric = MetricConfig(pos_th=0.003, threshold=0.8)
+    before = pipeline.rescore_confirmations(run_dir, metric)
+    assert before["missing"] > 0 and load_confirmations(run_dir)[0], before  # the case this test is about
+    pipeline.rescore_run(pipeline.load_run(run_dir), metric, simulate_missing=True, workers=1)
+    assert pipeline.rescore_confirmations(run_dir, metric)["missing"] == 0
+    conf, trajs = load_confirmations(run_dir, with_qpos=True)
+    assert len({t.qpos.shape[1] for t in trajs}) == 1 and all(len(t.qpos) for t in trajs)
