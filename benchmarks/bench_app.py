@@ -18,7 +18,6 @@ vectorised numpy re-label, side by side in one run.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import shutil
@@ -43,7 +42,8 @@ def make_run(base: Path, trials: int, seed: int = 0) -> Path:
 
     from pbss_engine.config import load_config
     from pbss_engine.io.candidates import load_candidates, save_candidates
-    from pbss_engine.io.results import write_results
+    from pbss_engine.io.results import count_outcomes, write_results
+    from pbss_engine.io.run_record import is_finished, read_run_record, write_run_record
     from pbss_engine.io.trajectories import load_trajectories, save_trajectories
     from pbss_engine.metric import MetricConfig
     from pbss_engine.pipeline import run_pipeline, score_candidates
@@ -57,7 +57,7 @@ def make_run(base: Path, trials: int, seed: int = 0) -> Path:
                                  "sampler.num_samples": 60})
         run_pipeline(cfg, out=small, cache_dir=base / "cache", force=True)
     out = base / "recordings" / "big"
-    if (out / "run.json").is_file() and json.loads((out / "run.json").read_text())["trials"] == trials:
+    if is_finished(out) and read_run_record(out).trials == trials:
         return out
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
@@ -82,15 +82,13 @@ def make_run(base: Path, trials: int, seed: int = 0) -> Path:
         trajs.append(replace(t, candidate_id=cid, poses=p, fell=bool(rng.random() < 0.08)))
     save_candidates(out / "candidates.json", cands, object_path=cf.object, gripper_name=cf.gripper, scale=cf.scale)
     save_trajectories(out / "trajectories.npz", trajs)
-    run = json.loads((small / "run.json").read_text())
+    run = read_run_record(small)
     metric = MetricConfig()
     results = score_candidates(cands, trajs, metric)
     write_results(out / "results.json", results, metric)
-    counts = json.loads((out / "results.json").read_text())["counts"]
-    run.update(counts=counts, candidates=len(cands), trials=len(trajs))
-    run["scene"]["xml"] = "scene/scene.xml"
     shutil.copy(small / "config.json", out / "config.json")
-    (out / "run.json").write_text(json.dumps(run, indent=2))
+    write_run_record(out, replace(run, counts=count_outcomes(results), candidates=len(cands), trials=len(trajs),
+                                  scene_xml="scene/scene.xml"))
     return out
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import platform
 import sys
@@ -33,6 +32,7 @@ from pbss_engine.eval_report import write_report
 from pbss_engine.eval_similarity import parse_shape, shape_mesh
 from pbss_engine.evaluate import ObjectEval, evaluate_run, report_dict
 from pbss_engine.gripper import load_gripper
+from pbss_engine.io.run_record import read_run_record
 from pbss_engine.pipeline import prepare_object, run_pipeline, versions
 from pbss_engine.scene import prepare_scene
 
@@ -160,14 +160,14 @@ def main() -> int:
     for name, folder in folders.items():
         e = next(x for x in egad + shapes if x.name == name)
         t = e.timing
-        rj = json.loads((folder / "run.json").read_text())
-        cand = rj["candidates"]
+        rj = read_run_record(folder)
+        cand = rj.candidates
         ca, cached = coacd[name]
-        cf = rj.get("confirmation", {})
+        cf = rj.confirmation
         print(f"{name:22s} {cand:6d} {t.valid:6d} {t.stages['sampling']:9.2f} {t.stages['scene'] - t.stages['decomposition']:7.2f} "
               f"{t.stages['simulation']:8.2f} {fmt(t.per_valid_grasp, '8.4f')} {fmt(t.core_seconds_per_valid_grasp, '9.4f')} "
               f"{fmt(cpu_s[name] / t.valid if t.valid else None, '9.4f')} {ca:7.1f}{'*' if cached else ' '} "
-              f"{rj['counts']['good']:6d} {rj['counts']['discovered']:6d} {cf.get('confirmed', 0):6d}")
+              f"{rj.counts['good']:6d} {rj.counts['discovered']:6d} {cf.get('confirmed', 0):6d}")
     tp = de["time_per_grasp_s"]["overall"]
     egad_cpu = sum(cpu_s[e.name] for e in egad) / tp["valid_grasps"] if tp["valid_grasps"] else None
     print(f"{'EGAD + YCB overall':22s} {'':6s} {tp['valid_grasps']:6d} {'':9s} {'':7s} {'':8s} "

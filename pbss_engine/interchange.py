@@ -40,6 +40,7 @@ from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.frames import check_transforms, from_gref, gripper_frames, to_gref
 from pbss_engine.gripper import G_REF, Gripper, gripper_names, load_gripper
+from pbss_engine.io.results import read_results
 from pbss_engine.io.run_record import RunRecord, read_run_record
 from pbss_engine.transforms import mat_to_quat, quat_normalize, quat_to_mat
 
@@ -381,7 +382,7 @@ def run_rows(run_dir: Path, *, with_discovered: bool = False) -> ExportRows:
     from pbss_engine.io.candidates import load_candidates
 
     cands = load_candidates(folder / "candidates.json").candidates
-    res = {c["id"]: c for c in json.loads((folder / "results.json").read_text())["candidates"]}
+    res = {c.id: c.row for c in read_results(folder / "results.json").candidates}
     ids: list[str] = []
     mode: list[str] = []
     mats, label, outcome, kind, score, width = [], [], [], [], [], []
