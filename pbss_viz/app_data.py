@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from pbss_engine.errors import InputError, PbssError
+from pbss_engine.io.candidates import candidate_records
 from pbss_engine.io.results import read_results
 from pbss_engine.io.run_record import RunRecord, read_run_record
 from pbss_engine.metric import HELD_M, HELD_RAD, OUTCOME_RANK, MetricConfig, Outcome, explain
@@ -598,13 +599,7 @@ def _raw_candidates(f: Path) -> list[dict[str, Any]]:
     """``candidates.json``'s records (id, mode, width, poses) as parsed JSON, checked for the keys
     the app reads."""
     try:
-        doc = json.loads((f / "candidates.json").read_text())
-        raw = doc["candidates"]
-        for r in raw:
-            if r["mode"] not in ("outer", "inner") or not isinstance(r["id"], str):
-                raise ValueError(f"candidate {r.get('id')!r} has mode {r.get('mode')!r}")
-            float(r["width"])
-        return list(raw)
+        return candidate_records(f / "candidates.json")
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(f"run '{f.name}' is damaged: candidates.json cannot be read ({type(e).__name__}: {e})") from None
 

@@ -17,7 +17,7 @@ from pbss_engine import pipeline
 from pbss_engine.config import load_config
 from pbss_engine.demo import demo_object
 from pbss_engine.errors import InputError
-from pbss_engine.io.candidates import load_candidates, save_candidates
+from pbss_engine.io.candidates import candidate_records, load_candidates, save_candidates
 from pbss_engine.io.confirmations import load_confirmations, save_confirmations
 from pbss_engine.io.grasps import (
     Grasp,
@@ -123,6 +123,17 @@ def test_candidates_round_trip(tmp_path: Path) -> None:
     assert (cf.object, cf.gripper, cf.scale, cf.config) == ("/o.obj", "robotiq_2f85", 0.5, SamplerConfig(seed=3))
     assert json.loads(p.read_text())["counts"] == {"outer": 2, "inner": 2}
 
+
+
+def test_candidate_records_are_the_files_rows_checked(tmp_path: Path) -> None:
+    cands = _candidates()
+    p = save_candidates(tmp_path / "c.json", cands, object_path="/o.obj", gripper_name="franka_hand", scale=1.0)
+    assert candidate_records(p) == [c.to_json() for c in cands]
+    doc = json.loads(p.read_text())
+    doc["candidates"][1]["mode"] = "sideways"
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="'o000000001' has mode 'sideways'"):
+        candidate_records(p)
 
 def test_trajectories_round_trip_and_without_replay_states(tmp_path: Path) -> None:
     trajs = _trajectories(_candidates())

@@ -78,3 +78,15 @@ def load_candidates(path: str | os.PathLike[str]) -> CandidateFile:
         )
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
         raise InputError(f"'{p}' is not a candidates file ({type(e).__name__}: {e})") from None
+
+
+def candidate_records(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """The candidates of a candidates file as parsed JSON, no :class:`Candidate` built (fast for a
+    large file: the app reads them this way), each checked for a str ``id``, a grasp mode and a
+    numeric ``width``. OSError, ValueError, KeyError or TypeError when the file is not one."""
+    raw = json.loads(Path(path).read_text())["candidates"]
+    for r in raw:
+        if r["mode"] not in GRASP_MODES or not isinstance(r["id"], str):
+            raise ValueError(f"candidate {r.get('id')!r} has mode {r.get('mode')!r}")
+        float(r["width"])
+    return list(raw)
