@@ -31,6 +31,7 @@ from pbss_engine.errors import InputError, PbssError
 from pbss_engine.io.candidates import candidate_records
 from pbss_engine.io.results import read_results
 from pbss_engine.io.run_record import RunRecord, read_run_record
+from pbss_engine.io.trajectories import TRAJECTORY_KEYS, trajectory_arrays
 from pbss_engine.metric import HELD_M, HELD_RAD, OUTCOME_RANK, MetricConfig, Outcome, explain
 
 OUTCOMES: tuple[str, ...] = tuple(o.value for o in Outcome)
@@ -621,10 +622,10 @@ def index_run(folder: Path) -> RunIndex:
     if not p.is_file():
         raise InputError(f"run '{f.name}' is damaged: trajectories.npz is missing: re-run it with --force")
     try:
-        with np.load(p) as z:
-            a = {k: z[k] for k in ("candidate_id", "gravity_id", "fell", "rec_offsets", "poses", "forces")}
-            unstable = [str(u) for u in z["unstable"]] if "unstable" in z.files else [""] * len(a["candidate_id"])
-            contacts = z["contacts"] if "contacts" in z.files else None
+        a = trajectory_arrays(p, ("candidate_id", "gravity_id", "fell", "rec_offsets", "poses", "forces", "unstable",
+                                  "contacts"), optional=("contacts",))
+        unstable = [str(u) for u in a["unstable"]]
+        contacts = a.get("contacts")
     except (OSError, ValueError, KeyError, EOFError) as e:
         raise InputError(f"run '{f.name}' is damaged: trajectories.npz cannot be read ({type(e).__name__}: {e})") from None
     tid = [str(x) for x in a["candidate_id"]]
@@ -654,9 +655,9 @@ def index_run(folder: Path) -> RunIndex:
     half_ok = np.zeros(n, bool)
     forces = np.zeros((n, 3))
     records = np.zeros(n, np.int64)
-    off = a["rec_offsets"]
-    lengths = np.array([off[i + 1] - off[i] for i in order], np.int64)
-    starts = np.array([off[i] for i in order], np.int64)
+    rec = a["rec_offsets"]
+    lengths = np.array([rec[i + 1] - rec[i] for i in order], np.int64)
+    starts = np.array([rec[i] for i in order], np.int64)
     records[:] = lengths
     # trials of equal length at once: a reduction along the last (contiguous) axis sums each row as
     # the 1-D call in pbss_engine.metric.movement does, so the terms are bit-identical (tested)
@@ -722,10 +723,7 @@ class ReplaySource:
         self.scene = load_scene(xml.resolve())
         self.replayer = StateReplayer(self.scene, cfg.trial)
         self.candidates = LazyCandidates(_raw_candidates(f))
-        with np.load(f / "trajectories.npz") as z:
-            self._z = {k: z[k] for k in ("candidate_id", "gravity_id", "mode", "fell", "steps", "rec_offsets",
-                                         "times", "poses", "contacts", "forces", "q_offsets", "qpos", "qpos_times")}
-            self._z["unstable"] = z["unstable"] if "unstable" in z.files else np.full(len(self._z["fell"]), "")
+        self._z = trajectory_arrays(f / "trajectories.npz", TRAJECTORY_KEYS)
         self._where = {(str(c), int(g)): i for i, (c, g) in enumerate(zip(self._z["candidate_id"],
                                                                            self._z["gravity_id"], strict=True))}
         from pbss_viz.geometry import VISUAL_GROUPS, viewed_bodies

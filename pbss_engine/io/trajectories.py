@@ -21,6 +21,8 @@ from pbss_engine.sampling import GRASP_MODES
 from pbss_engine.trial import Trajectory
 
 FORMAT_VERSION = 2
+TRAJECTORY_KEYS = ("candidate_id", "gravity_id", "mode", "fell", "steps", "unstable", "rec_offsets", "times", "poses",
+                   "contacts", "forces", "q_offsets", "qpos", "qpos_times")  # every array but the version
 
 
 def _ragged(parts: Sequence[np.ndarray], width: int, dtype: type) -> tuple[np.ndarray, np.ndarray]:
@@ -61,8 +63,21 @@ def load_trajectories(path: Path, *, with_qpos: bool = True) -> list[Trajectory]
     if not p.is_file():
         raise InputError(f"no trajectories at '{p}': is this a PBSS run folder?")
     with np.load(p) as z:
-        a = {k: z[k] for k in z.files if with_qpos or k not in ("qpos", "qpos_times")}
+        keys = [k for k in z.files if with_qpos or k not in ("qpos", "qpos_times")]
+    a = trajectory_arrays(p, keys)
     return [trajectory_at(a, i, where=str(p)) for i in range(len(a["candidate_id"]))]
+
+
+def trajectory_arrays(path: Path, keys: Sequence[str] = TRAJECTORY_KEYS, *,
+                      optional: Sequence[str] = ()) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` of a trajectories file, for a reader that needs a few of a large file's
+    arrays (the app); :func:`trajectory_at` decodes a trial from them. ``unstable``, when asked
+    for, is "" per trial in format-1 files; a missing key is a KeyError unless ``optional``."""
+    with np.load(Path(path)) as z:
+        out = {k: z[k] for k in keys if k in z.files or (k not in optional and k != "unstable")}
+        if "unstable" in keys and "unstable" not in z.files:
+            out["unstable"] = np.full(len(z["candidate_id"]), "")
+    return out
 
 
 def trajectory_at(arrays: Mapping[str, np.ndarray], i: int, *, where: str = "") -> Trajectory:
