@@ -28,9 +28,37 @@ import numpy as np
 from pbss_engine import __version__
 from pbss_engine.config import RunConfig, save_config
 from pbss_engine.errors import Cancelled, InputError, MeshError
-from pbss_engine.export import Grasp, GraspSet, write_grasps_h5, write_grasps_npz, write_grasps_xml
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.io.candidates import load_candidates, save_candidates
+from pbss_engine.io.confirmations import load_confirmations, save_confirmations
+from pbss_engine.io.grasps import (
+    Grasp,
+    GraspKind,
+    GraspSet,
+    write_grasps_h5,
+    write_grasps_npz,
+    write_grasps_xml,
+)
+from pbss_engine.io.results import (
+    CONFIRM_SUFFIX,
+    CandidateResult,
+    Confirmation,
+    confirmation_counts,
+    count_outcomes,
+    read_results,
+    write_results,
+)
+from pbss_engine.io.run_record import (
+    GripperRecord,
+    MachineRecord,
+    ObjectRecord,
+    RunRecord,
+    SceneRecord,
+    read_run_record,
+    write_run_record,
+)
+from pbss_engine.io.trajectories import load_trajectories, save_trajectories
 from pbss_engine.mesh import (
     MASS_METHODS,
     ObjectMesh,
@@ -39,12 +67,11 @@ from pbss_engine.mesh import (
     mass_refusal,
     mass_trust,
 )
-from pbss_engine.metric import Explanation, MetricConfig, Outcome, Score, explain, score_poses, worst
+from pbss_engine.metric import MetricConfig, Outcome, explain, score_poses, worst
 from pbss_engine.progress import Reporter, task
-from pbss_engine.sampling import Candidate, load_candidates, sample_candidates, save_candidates
+from pbss_engine.sampling import Candidate, sample_candidates
 from pbss_engine.scene import PhysicsConfig, Scene, load_scene, prepare_scene
 from pbss_engine.sim.interface import PhysicsBackend
-from pbss_engine.store import load_trajectories, save_trajectories
 from pbss_engine.transforms import Pose
 from pbss_engine.trial import Trajectory, TrialConfig, TrialRunner, run_in_worker
 
@@ -79,70 +106,6 @@ class FanoutObserver:
     def on_end(self, summary: RunSummary) -> None:
         for o in self.observers:
             o.on_end(summary)
-
-
-@dataclass(frozen=True)
-class CandidateResult:
-    """A candidate's scores per gravity direction and its summary (the worst direction)."""
-
-    candidate_id: str
-    mode: str
-    width: float
-    object_in_gripper: Pose
-    scores: tuple[Score, ...]
-    worst: int
-    final_pose: Pose  # the worst direction's last recorded pose (the new grasp when discovered)
-    unstable: tuple[str, ...] = ()  # per gravity direction, why its simulation went bad ("" if it did not)
-    explanations: tuple[Explanation, ...] = ()  # per gravity direction, why it is not good (metric.explain)
-
-    @property
-    def outcome(self) -> Outcome:
-        return self.scores[self.worst].outcome
-
-    @property
-    def score(self) -> float:
-        return self.scores[self.worst].score
-
-    def to_json(self) -> dict[str, Any]:
-        """The candidate as ``results.json`` lists it; ``unstable`` keys appear only where a
-        simulation went bad (the worst direction's reason at the top, each direction's in
-        ``per_gravity``)."""
-        reasons = self.unstable or ("",) * len(self.scores)
-        out = {
-            "id": self.candidate_id,
-            "mode": self.mode,
-            "width": self.width,
-            "object_in_gripper": self.object_in_gripper.to_json(),
-            "outcome": self.outcome.value,
-            "score": self.score,
-            "worst_gravity": self.worst,
-            "final_pose": self.final_pose.to_json(),
-            "per_gravity": [
-                {
-                    "gravity_id": i,
-                    "score": s.score,
-                    "st": s.st,
-                    "sr": s.sr,
-                    "tm": s.tm,
-                    "rm": s.rm,
-                    "second_half": s.second_half,
-                    "outcome": s.outcome.value,
-                    **({"unstable": why} if why else {}),
-                    **({"reason": self.explanations[i].to_json()} if self.explanations else {}),
-                }
-                for i, (s, why) in enumerate(zip(self.scores, reasons, strict=True))
-            ],
-        }
-        if self.explanations:
-            out["reason"] = self.explanations[self.worst].to_json()
-        if self.outcome is Outcome.UNSTABLE:
-            out["unstable"] = reasons[self.worst]
-        return out
-
-    @property
-    def reason(self) -> str:
-        """Why the worst gravity direction is not good ("" when good, or not explained)."""
-        return self.explanations[self.worst].reason.value if self.explanations else ""
 
 
 def score_candidates(
@@ -180,13 +143,6 @@ def score_candidates(
     return out
 
 
-def count_outcomes(results: Sequence[CandidateResult]) -> dict[str, int]:
-    counts = {o.value: 0 for o in Outcome}
-    for r in results:
-        counts[r.outcome.value] += 1
-    return counts
-
-
 # -- confirmation of discovered grasps -----------------------------------------------------------
 #
 # A discovered grasp is the pose the object settled into after it moved; it is never trusted as it
@@ -196,39 +152,16 @@ def count_outcomes(results: Sequence[CandidateResult]) -> dict[str, int]:
 # Confirmations live apart from the sampled candidates (``confirmations.json`` and
 # ``confirmations.npz`` in a run folder), so everything that reads candidates.json is unchanged.
 
-CONFIRM_SUFFIX = "d"
-
 
 def confirmation_candidates(results: Sequence[CandidateResult], candidates: Sequence[Candidate]) -> list[Candidate]:
     """The confirmation candidate of every discovered result: its settled pose, the same mode."""
     points = {c.id: c.sample_point for c in candidates}
     return [
-        Candidate(r.candidate_id + CONFIRM_SUFFIX, r.mode, r.width, r.final_pose, r.final_pose.inverse(),  # type: ignore[arg-type]
+        Candidate(r.candidate_id + CONFIRM_SUFFIX, r.mode, r.width, r.final_pose, r.final_pose.inverse(),
                   points.get(r.candidate_id, (float("nan"),) * 3))
         for r in results
         if r.outcome is Outcome.DISCOVERED
     ]
-
-
-@dataclass(frozen=True)
-class Confirmation:
-    """A discovered grasp and its confirmation trial's result (None: the confirmation was not simulated)."""
-
-    discovered_id: str  # the candidate whose trial discovered the pose
-    result: CandidateResult | None
-
-    @property
-    def confirmed(self) -> bool:
-        return self.result is not None and self.result.outcome is Outcome.GOOD
-
-    @property
-    def why(self) -> str:
-        """"" when confirmed, else why not: "not simulated" or the confirmation's outcome and reason."""
-        if self.result is None:
-            return "not simulated"
-        if self.confirmed:
-            return ""
-        return f"confirmation {self.result.outcome.value}" + (f" ({self.result.reason})" if self.result.reason else "")
 
 
 def _same_pose(a: Pose, b: Pose) -> bool:
@@ -262,17 +195,6 @@ def missing_confirmations(results: Sequence[CandidateResult], candidates: Sequen
             if confirmed[c.id[: -len(CONFIRM_SUFFIX)]].result is None]
 
 
-def confirmation_counts(confirmed: dict[str, Confirmation]) -> dict[str, Any]:
-    """run.json's ``confirmation``: discovered, confirmed, and the unconfirmed ones by reason."""
-    why: dict[str, int] = {}
-    for c in confirmed.values():
-        if not c.confirmed:
-            why[c.why] = why.get(c.why, 0) + 1
-    n_ok = sum(c.confirmed for c in confirmed.values())
-    return {"discovered": len(confirmed), "confirmed": n_ok, "unconfirmed": len(confirmed) - n_ok,
-            "unconfirmed_by_reason": dict(sorted(why.items()))}
-
-
 def grasp_set(results: Sequence[CandidateResult], *, obj: str, scale: float, gripper: str,
               confirmed: dict[str, Confirmation] | None = None) -> GraspSet:
     """The dataset: good grasps, and discovered ones whose confirmation is good (score: the
@@ -280,11 +202,11 @@ def grasp_set(results: Sequence[CandidateResult], *, obj: str, scale: float, gri
     grasps = []
     for r in results:
         if r.outcome is Outcome.GOOD:
-            grasps.append(Grasp(r.candidate_id, "good", r.mode, r.score, r.width, r.object_in_gripper))
+            grasps.append(Grasp(r.candidate_id, GraspKind.GOOD, r.mode, r.score, r.width, r.object_in_gripper))
         elif r.outcome is Outcome.DISCOVERED and confirmed and confirmed[r.candidate_id].confirmed:
             conf = confirmed[r.candidate_id].result
             assert conf is not None
-            grasps.append(Grasp(r.candidate_id + CONFIRM_SUFFIX, "discovered", r.mode, conf.score, r.width, r.final_pose))
+            grasps.append(Grasp(r.candidate_id + CONFIRM_SUFFIX, GraspKind.DISCOVERED, r.mode, conf.score, r.width, r.final_pose))
     return GraspSet(object=obj, scale=scale, gripper=gripper, generator=f"pbss {__version__}", grasps=grasps)
 
 
@@ -308,24 +230,22 @@ def finished_run(out: Path, cfg: RunConfig, inputs: tuple[Gripper, ObjectMesh], 
     or None when ``out`` holds no finished run; InputError, naming ``--force``, when it holds a
     finished run of another config or of changed files. ``salt``: as :class:`RunFolder`'s."""
     try:
-        run = json.loads((Path(out) / "run.json").read_text())
-    except (OSError, ValueError):
+        run = read_run_record(out)
+    except InputError:
         return None
     gripper, obj = inputs
     why = ""
-    if run.get("config_digest") != config_digest(cfg, salt=salt):
+    if run.config_digest != config_digest(cfg, salt=salt):
         why = "another config" if not salt else "another config or other grasps"
-    elif run.get("object", {}).get("digest") != obj.digest:
+    elif run.object.digest != obj.digest:
         why = f"another version of {Path(obj.path).name} (the file changed)"
-    elif run.get("gripper", {}).get("digest") != gripper.digest:
+    elif run.gripper.digest != gripper.digest:
         why = f"another version of the gripper {gripper.name}"
     if why:
         raise InputError(f"'{out}' holds a finished run of {why}: pass --force to overwrite it or choose another --out")
-    t = run.get("timings_s", {})
-    return RunSummary(Path(out), dict(run["counts"]), {k: float(v) for k, v in t.items()}, int(run["trials"]),
-                      int(run["candidates"]), int(run["grasps"]), int(run.get("resumed_candidates", 0)),
-                      dict(run.get("scene", {})), finished_before=True,
-                      confirmation=dict(run.get("confirmation", {})))
+    return RunSummary(Path(out), dict(run.counts), dict(run.timings_s), run.trials, run.candidates, run.grasps,
+                      run.resumed_candidates, run.scene_json(), finished_before=True,
+                      confirmation=dict(run.confirmation))
 
 
 def config_digest(cfg: RunConfig, *, salt: str = "") -> str:
@@ -467,10 +387,10 @@ class Prepared:
 
     cfg: RunConfig
     candidates: tuple[Candidate, ...]
-    obj: dict[str, Any]  # run.json's "object" section
-    gripper: dict[str, Any]  # run.json's "gripper" section
+    obj: ObjectRecord  # run.json's "object" section
+    gripper: GripperRecord  # run.json's "gripper" section
     scene_xml: str  # the cached scene MJCF, on the machine that prepared it
-    scene: dict[str, Any]  # hulls, mass_kg, cached, decomposition_seconds, decomposition_cached
+    scene: SceneRecord  # hulls, mass_kg, cached, decomposition_seconds, decomposition_cached
     scene_files: dict[str, bytes] = field(repr=False)
     timings: dict[str, float] = field(default_factory=dict)  # sampling, scene, decomposition
 
@@ -529,15 +449,15 @@ def _prepare(cfg: RunConfig, cache_dir: Path | None, inputs: tuple[Gripper, Obje
     prep = Prepared(
         cfg=cfg,
         candidates=tuple(candidates),
-        obj={"path": obj.path, "scale": obj.scale, "scale_reason": obj.scale_reason, "digest": obj.digest,
-             "watertight": obj.watertight, "extents_m": [float(x) for x in obj.extents],
-             **mass_method(obj, cfg.physics)},
-        gripper={"name": gripper.name, "source": gripper.source, "digest": gripper.digest,
-                 "max_opening_m": gripper.geometry.max_opening, "force_n": gripper.force_n},
+        obj=ObjectRecord(path=obj.path, scale=obj.scale, scale_reason=obj.scale_reason, digest=obj.digest,
+                         watertight=obj.watertight, extents_m=[float(x) for x in obj.extents],
+                         **mass_method(obj, cfg.physics)),
+        gripper=GripperRecord(name=gripper.name, source=gripper.source, digest=gripper.digest,
+                              max_opening_m=gripper.geometry.max_opening, force_n=gripper.force_n),
         scene_xml=scene.xml_path,
-        scene={"hulls": scene.hulls, "mass_kg": scene.mass_kg, "cached": scene.cached,
-               "decomposition_seconds": scene.decomposition_seconds,
-               "decomposition_cached": scene.decomposition_cached},
+        scene=SceneRecord(hulls=scene.hulls, mass_kg=scene.mass_kg, cached=scene.cached,
+                          decomposition_seconds=scene.decomposition_seconds,
+                          decomposition_cached=scene.decomposition_cached),
         scene_files=files,
         timings=timings,
     )
@@ -547,8 +467,8 @@ def _prepare(cfg: RunConfig, cache_dir: Path | None, inputs: tuple[Gripper, Obje
 def finished_digest(out: Path) -> str | None:
     """The config digest of the finished run in ``out``, or None when it holds none."""
     try:
-        return str(json.loads((Path(out) / "run.json").read_text())["config_digest"])
-    except (OSError, ValueError, KeyError):
+        return read_run_record(out).config_digest
+    except InputError:
         return None
 
 
@@ -576,8 +496,8 @@ class RunFolder:
         for stale in [*out.glob(".*.tmp"), *(out / "parts").glob(".*.tmp"), *(out / "scene").glob(".*.tmp")]:
             stale.unlink(missing_ok=True)  # a write cut short by a kill: its file was never replaced
         atomic_write_bytes(out / "parts" / "progress.json", json.dumps({"config_digest": self.digest}).encode())
-        save_candidates(out / "candidates.json", list(prep.candidates), object_path=prep.obj["path"],
-                        gripper_name=prep.gripper["name"], scale=prep.obj["scale"])
+        save_candidates(out / "candidates.json", list(prep.candidates), object_path=prep.obj.path,
+                        gripper_name=prep.gripper.name, scale=prep.obj.scale)
         # the run carries its own copy of the scene, so it replays after the cache is cleared or moved
         for name, data in prep.scene_files.items():
             atomic_write_bytes(out / "scene" / name, data)
@@ -631,8 +551,8 @@ class RunFolder:
         order = {c.id: i for i, c in enumerate(prep.candidates)}
         trajectories = sorted(trajectories, key=lambda t: (order[t.candidate_id], t.gravity_id))
         save_trajectories(out / "trajectories.npz", trajectories)
-        save_confirmations(out, conf_cands, conf_trajs, prep)
-        gs = grasp_set(results, obj=prep.obj["path"], scale=prep.obj["scale"], gripper=prep.gripper["name"],
+        save_confirmations(out, conf_cands, conf_trajs, obj=prep.obj, gripper=prep.gripper.name)
+        gs = grasp_set(results, obj=prep.obj.path, scale=prep.obj.scale, gripper=prep.gripper.name,
                        confirmed=confirmed)
         write_grasps_xml(out / "grasps.xml", gs)
         write_grasps_npz(out / "grasps.npz", gs)
@@ -650,45 +570,33 @@ class RunFolder:
         pipeline_time = (timings["sampling"] + timings["scene"] - timings["decomposition"] + timings["simulation"]
                          + timings["confirmation"])
         timings["per_valid_grasp"] = pipeline_time / valid if valid else float("nan")
-        scene_info = {"xml": "scene/scene.xml", "cache_xml": prep.scene_xml, **prep.scene}
-        run_json = {
-            "generator": f"pbss {__version__}",
-            "config": cfg.to_json(),
-            "config_digest": self.digest,
-            "versions": versions(),
-            "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "workers": workers},
-            "object": prep.obj,
-            "gripper": prep.gripper,
-            "scene": scene_info,
-            "counts": counts,
-            "confirmation": confirmation,
-            "candidates": len(prep.candidates),
-            "candidates_by_mode": {m: sum(c.mode == m for c in prep.candidates) for m in ("outer", "inner")},
-            "trials": len(trajectories),
-            "grasps": len(gs.grasps),
-            "resumed_candidates": resumed,
-            "timings_s": timings,
-        }
-        if self.source is not None:
-            run_json["source"] = self.source
+        record = RunRecord(
+            generator=f"pbss {__version__}", config=cfg.to_json(), config_digest=self.digest, versions=versions(),
+            machine=MachineRecord(cpus=os.cpu_count(), platform=platform.platform(), workers=workers),
+            object=prep.obj, gripper=prep.gripper, scene=prep.scene, scene_cache_xml=prep.scene_xml,
+            counts=counts, confirmation=confirmation, candidates=len(prep.candidates),
+            candidates_by_mode={m: sum(c.mode == m for c in prep.candidates) for m in ("outer", "inner")},
+            trials=len(trajectories), grasps=len(gs.grasps), resumed_candidates=resumed, timings_s=timings,
+            source=self.source,
+        )
         atomic_write_bytes(out / "config.json", save_config(cfg).encode())
-        atomic_write_bytes(out / "run.json", json.dumps(run_json, indent=2).encode())
+        write_run_record(out, record)
         shutil.rmtree(out / "parts", ignore_errors=True)
         summary = RunSummary(out, counts, timings, len(trajectories), len(prep.candidates), len(gs.grasps),
-                             resumed, scene_info, confirmation=confirmation)
+                             resumed, record.scene_json(), confirmation=confirmation)
         return summary, results
 
     def _h5_object(self, prep: Prepared) -> dict[str, object]:
         phys = self.cfg.physics
-        return {"file": prep.obj["path"], "scale": float(prep.obj["scale"]), "density": float(phys.object_density),
-                "friction": float(phys.object_friction), "mass": float(prep.scene["mass_kg"]),
-                "material": phys.material, "digest": prep.obj["digest"]}
+        return {"file": prep.obj.path, "scale": float(prep.obj.scale), "density": float(phys.object_density),
+                "friction": float(phys.object_friction), "mass": float(prep.scene.mass_kg),
+                "material": phys.material, "digest": prep.obj.digest}
 
     def _h5_gripper(self, prep: Prepared) -> dict[str, object]:
         g = prep.gripper
         # ACRONYM's configuration is the open finger joint state; ours is each finger's travel at the start
-        return {"type": g["name"], "configuration": np.array([g["max_opening_m"] / 2.0]),
-                "max_opening": float(g["max_opening_m"]), "force": float(g["force_n"]), "source": g["source"]}
+        return {"type": g.name, "configuration": np.array([g.max_opening_m / 2.0]),
+                "max_opening": float(g.max_opening_m), "force": float(g.force_n), "source": g.source}
 
 
 def rejected_attempts(results: Sequence[CandidateResult],
@@ -702,14 +610,14 @@ def rejected_attempts(results: Sequence[CandidateResult],
     for r in results:
         if r.outcome is Outcome.GOOD:
             continue
-        kind = "unsettled" if r.outcome is Outcome.DISCOVERED else r.outcome.value
+        kind = GraspKind.UNSETTLED if r.outcome is Outcome.DISCOVERED else GraspKind(r.outcome.value)
         out.append(Grasp(r.candidate_id, kind, r.mode, r.score, r.width, r.object_in_gripper))
         why.append(r.reason)
         if r.outcome is Outcome.DISCOVERED:
             c = (confirmed or {}).get(r.candidate_id, Confirmation(r.candidate_id, None))
             if not c.confirmed:
                 score = c.result.score if c.result is not None else 0.0
-                out.append(Grasp(r.candidate_id + CONFIRM_SUFFIX, "unconfirmed", r.mode, score, r.width, r.final_pose))
+                out.append(Grasp(r.candidate_id + CONFIRM_SUFFIX, GraspKind.UNCONFIRMED, r.mode, score, r.width, r.final_pose))
                 why.append(c.why)
     return out, why
 
@@ -880,30 +788,6 @@ def _counts_text(counts: dict[str, int]) -> str:
     return " ".join(f"{k} {counts[k]}" for k in order if k in counts and (counts[k] or k in ("good", "bad")))
 
 
-def write_results(path: Path, results: Sequence[CandidateResult], metric: MetricConfig,
-                  *, confirmed: dict[str, Confirmation] | None = None) -> None:
-    """``results.json``: every candidate's scores, outcome and reason; a discovered candidate links
-    to its confirmation (``confirmation``: id, confirmed, why not, and the confirmation trial's own
-    result, whose ``confirms`` names the candidate)."""
-    from pbss_engine.config import to_jsonable
-
-    rows = []
-    for r in results:
-        row = r.to_json()
-        c = (confirmed or {}).get(r.candidate_id)
-        if c is not None:
-            row["confirmation"] = {
-                "id": r.candidate_id + CONFIRM_SUFFIX, "confirmed": c.confirmed, "why_not": c.why,
-                "result": None if c.result is None else {**c.result.to_json(), "confirms": r.candidate_id},
-            }
-        rows.append(row)
-    data: dict[str, Any] = {"metric": to_jsonable(metric), "counts": count_outcomes(results)}
-    if confirmed is not None:
-        data["confirmation"] = confirmation_counts(confirmed)
-    data["candidates"] = rows
-    atomic_write_bytes(Path(path), json.dumps(data, indent=1).encode())
-
-
 def simulate_confirmations(scene_xml: Path, candidates: Sequence[Candidate], trial: TrialConfig, *,
                            workers: int) -> list[Trajectory]:
     """The confirmation trials of ``candidates`` in the run's own copy of its scene."""
@@ -912,24 +796,10 @@ def simulate_confirmations(scene_xml: Path, candidates: Sequence[Candidate], tri
     return simulate(load_scene(scene_xml), candidates, trial, workers=workers)
 
 
-def save_confirmations(out: Path, candidates: Sequence[Candidate], trajectories: Sequence[Trajectory],
-                       prep: Prepared | None = None, *, obj: dict[str, Any] | None = None,
-                       gripper: str | None = None) -> None:
-    """``confirmations.json`` (the confirmation candidates, each with ``confirms``) and
-    ``confirmations.npz`` (their trials), beside candidates.json and trajectories.npz."""
-    o = prep.obj if prep is not None else (obj or {})
-    g = prep.gripper["name"] if prep is not None else (gripper or "")
-    save_candidates(out / "confirmations.json", list(candidates), object_path=o.get("path", ""), gripper_name=g,
-                    scale=float(o.get("scale", 1.0)))
-    order = {c.id: i for i, c in enumerate(candidates)}
-    save_trajectories(out / "confirmations.npz",
-                      sorted(trajectories, key=lambda t: (order.get(t.candidate_id, -1), t.gravity_id)))
-
-
 @dataclass(frozen=True)
 class LoadedRun:
     folder: Path
-    run: dict[str, Any]
+    run: RunRecord
     candidates: list[Candidate]
     trajectories: list[Trajectory]
     confirmations: list[Candidate] = field(default_factory=list)  # discovered poses tried again
@@ -938,7 +808,7 @@ class LoadedRun:
     @property
     def scene_xml(self) -> Path:
         """The run's own copy of its scene MJCF (absolute path)."""
-        p = Path(self.run["scene"]["xml"])
+        p = Path(self.run.scene_xml)
         p = p if p.is_absolute() else self.folder / p
         if not p.is_file():
             raise InputError(f"the scene of run '{self.folder}' is missing ({p}): re-run it with --force")
@@ -946,23 +816,15 @@ class LoadedRun:
 
     @property
     def config(self) -> RunConfig:
-        from pbss_engine.config import from_dict
-
-        return from_dict(RunConfig, self.run["config"])  # type: ignore[no-any-return]
+        return self.run.run_config()
 
 
 def load_run(folder: Path, *, with_qpos: bool = False) -> LoadedRun:
     f = Path(folder)
-    if not (f / "run.json").is_file():
-        raise InputError(f"'{f}' is not a finished PBSS run (no run.json): give the --out folder of `pbss run`")
-    run = json.loads((f / "run.json").read_text())
+    run = read_run_record(f)
     cands = list(load_candidates(f / "candidates.json").candidates)
     trajs = load_trajectories(f / "trajectories.npz", with_qpos=with_qpos)
-    conf: list[Candidate] = []
-    conf_trajs: list[Trajectory] = []
-    if (f / "confirmations.json").is_file() and (f / "confirmations.npz").is_file():  # older runs have none
-        conf = list(load_candidates(f / "confirmations.json").candidates)
-        conf_trajs = load_trajectories(f / "confirmations.npz", with_qpos=with_qpos)
+    conf, conf_trajs = load_confirmations(f, with_qpos=with_qpos)  # older runs have none
     return LoadedRun(f, run, cands, trajs, conf, conf_trajs)
 
 
@@ -981,8 +843,7 @@ def rescore_run(
     """
     run = folder if isinstance(folder, LoadedRun) else load_run(folder)
     folder = run.folder
-    old = json.loads((Path(folder) / "results.json").read_text())
-    old_out = {c["id"]: c["outcome"] for c in old["candidates"]}
+    old_out = read_results(Path(folder) / "results.json").outcomes
     t0 = time.perf_counter()
     results = score_candidates(run.candidates, run.trajectories, metric)
     confirmed = confirm(results, run.candidates, run.confirmations, run.confirmation_trajectories, metric)
@@ -990,9 +851,12 @@ def rescore_run(
     if simulate_missing and missing:
         new = simulate_confirmations(run.scene_xml, missing, run.config.trial, workers=workers or (os.cpu_count() or 1))
         ids = {c.id for c in missing}
-        conf = [c for c in run.confirmations if c.id not in ids] + missing
-        conf_trajs = [t for t in run.confirmation_trajectories if t.candidate_id not in ids] + new
-        save_confirmations(Path(folder), conf, conf_trajs, obj=run.run["object"], gripper=run.run["gripper"]["name"])
+        # the file is rewritten whole: its earlier trials with their replay states (a run loaded
+        # without them could not be written beside the new ones, which have them)
+        kept, kept_trajs = load_confirmations(Path(folder), with_qpos=True)
+        conf = [c for c in kept if c.id not in ids] + missing
+        conf_trajs = [t for t in kept_trajs if t.candidate_id not in ids] + new
+        save_confirmations(Path(folder), conf, conf_trajs, obj=run.run.object, gripper=run.run.gripper.name)
         run = replace(run, confirmations=conf, confirmation_trajectories=conf_trajs)
         confirmed = confirm(results, run.candidates, conf, conf_trajs, metric)
     seconds = time.perf_counter() - t0
@@ -1005,8 +869,7 @@ def rescore_run(
         d = Path(folder) / "rescored"
         d.mkdir(exist_ok=True)
         write_results(d / "results.json", results, metric, confirmed=confirmed)
-        obj = run.run["object"]
-        gs = grasp_set(results, obj=obj["path"], scale=obj["scale"], gripper=run.run["gripper"]["name"],
+        gs = grasp_set(results, obj=run.run.object.path, scale=run.run.object.scale, gripper=run.run.gripper.name,
                        confirmed=confirmed)
         write_grasps_xml(d / "grasps.xml", gs)
     return results, changes, seconds

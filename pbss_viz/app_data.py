@@ -28,6 +28,10 @@ from typing import Any
 import numpy as np
 
 from pbss_engine.errors import InputError, PbssError
+from pbss_engine.io.candidates import candidate_records
+from pbss_engine.io.results import read_results
+from pbss_engine.io.run_record import RunRecord, read_run_record
+from pbss_engine.io.trajectories import TRAJECTORY_KEYS, trajectory_arrays
 from pbss_engine.metric import HELD_M, HELD_RAD, OUTCOME_RANK, MetricConfig, Outcome, explain
 
 OUTCOMES: tuple[str, ...] = tuple(o.value for o in Outcome)
@@ -133,9 +137,10 @@ def _mtime(p: Path) -> float:
 def _partial_summary(d: Path, parts: dict[Path, tuple[float, list[Any]]] | None = None) -> dict[str, Any]:
     """A run being written: trials in its parts, candidates, provisional counts (default metric).
     ``parts`` caches each part's trajectories by modification time, so a poll reads only new parts."""
-    from pbss_engine.pipeline import count_outcomes, score_candidates
-    from pbss_engine.sampling import load_candidates
-    from pbss_engine.store import load_trajectories
+    from pbss_engine.io.candidates import load_candidates
+    from pbss_engine.io.results import count_outcomes
+    from pbss_engine.io.trajectories import load_trajectories
+    from pbss_engine.pipeline import score_candidates
 
     info: dict[str, Any] = {"status": "running"}
     try:
@@ -165,29 +170,28 @@ def _partial_summary(d: Path, parts: dict[Path, tuple[float, list[Any]]] | None 
 
 
 def _finished_summary(d: Path) -> dict[str, Any]:
-    run = json.loads((d / "run.json").read_text())
-    t = run.get("timings_s", {})
+    run = read_run_record(d)
     return {
         "status": "done",
-        "object": Path(str(run.get("object", {}).get("path", "?"))).name,
-        "gripper": run.get("gripper", {}).get("name", "?"),
-        "counts": run.get("counts", {}),
-        "candidates": run.get("candidates"),
-        "trials": run.get("trials"),
-        "gravity": len(run.get("config", {}).get("trial", {}).get("gravity", [[0, 0, -1]])),
-        "seconds": t.get("total"),
+        "object": Path(run.object.path).name,
+        "gripper": run.gripper.name,
+        "counts": run.counts,
+        "candidates": run.candidates,
+        "trials": run.trials,
+        "gravity": len(run.config.get("trial", {}).get("gravity", [[0, 0, -1]])),
+        "seconds": run.timings_s.get("total"),
         "date": _mtime(d / "run.json"),
-        "config_digest": run.get("config_digest"),
+        "config_digest": run.config_digest,
         "evaluated": (d / "eval" / "report.json").is_file() or (d / "eval" / "per_grasp.json").is_file(),
-        "metric": run.get("config", {}).get("metric", {}),
+        "metric": run.config.get("metric", {}),
         "validated": _validated_summary(d, run),
     }
 
 
-def _validated_summary(d: Path, run: dict[str, Any]) -> dict[str, Any] | None:
+def _validated_summary(d: Path, run: RunRecord) -> dict[str, Any] | None:
     """A ``pbss validate`` run: the file's format and frame, and (when it carried labels) the saved
     agreement at the run's thresholds; None for a run of PBSS's own candidates."""
-    src = run.get("source") or {}
+    src = run.source or {}
     if src.get("kind") != "validate":
         return None
     out: dict[str, Any] = {"format": src.get("format"), "frame": src.get("file_frame") or src.get("frame"),
@@ -224,7 +228,7 @@ class RunList:
                 if done:  # the run ended: its parts are gone
                     for p in [p for p in self._parts if p.parent.parent == d]:
                         self._parts.pop(p, None)
-        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, PbssError) as e:
             info = {"status": "damaged", "error": f"run.json cannot be read ({type(e).__name__}: {e})"}
         info["run"] = self.roots.name_of(d)
         with self._lock:
@@ -289,7 +293,7 @@ class RunIndex:
     """
 
     folder: Path
-    run: dict[str, Any] = field(repr=False)
+    run: RunRecord = field(repr=False)
     metric: MetricConfig
     ids: list[str] = field(repr=False)
     modes: list[str] = field(repr=False)
@@ -434,7 +438,7 @@ class RunIndex:
         lab = self.relabel(self.metric)
         cand_out = self.candidate_outcomes(lab)
         why = self.reasons(lab["code"])
-        grav = self.run.get("config", {}).get("trial", {}).get("gravity", [[0.0, 0.0, -1.0]])
+        grav = self.run.config.get("trial", {}).get("gravity", [[0.0, 0.0, -1.0]])
         rows = []
         for i in range(self.trial_count):
             c = int(self.cand[i])
@@ -534,11 +538,11 @@ def _per_grasp(f: Path, ids: Sequence[str]) -> tuple[np.ndarray | None, np.ndarr
     return off, surv
 
 
-def _file_labels(f: Path, run: dict[str, Any], ids: Sequence[str], saved: Sequence[str]) -> np.ndarray | None:
+def _file_labels(f: Path, run: RunRecord, ids: Sequence[str], saved: Sequence[str]) -> np.ndarray | None:
     """A validated run's own labels per candidate (1 success, 0 failure, -1 unknown) from
     ``agreement.json``: its ``labels``, or for a file written before them, PBSS's saved outcome
     flipped where it is listed as a disagreement (unknown for unstable trials)."""
-    if (run.get("source") or {}).get("kind") != "validate":
+    if (run.source or {}).get("kind") != "validate":
         return None
     try:
         a = json.loads((f / "agreement.json").read_text())
@@ -596,20 +600,13 @@ def _raw_candidates(f: Path) -> list[dict[str, Any]]:
     """``candidates.json``'s records (id, mode, width, poses) as parsed JSON, checked for the keys
     the app reads."""
     try:
-        doc = json.loads((f / "candidates.json").read_text())
-        raw = doc["candidates"]
-        for r in raw:
-            if r["mode"] not in ("outer", "inner") or not isinstance(r["id"], str):
-                raise ValueError(f"candidate {r.get('id')!r} has mode {r.get('mode')!r}")
-            float(r["width"])
-        return list(raw)
+        return candidate_records(f / "candidates.json")
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(f"run '{f.name}' is damaged: candidates.json cannot be read ({type(e).__name__}: {e})") from None
 
 
 def index_run(folder: Path) -> RunIndex:
     """Index a finished run folder; a damaged one raises :class:`InputError` naming what is wrong."""
-    from pbss_engine.config import RunConfig, from_dict
 
     f = Path(folder)
     if not (f / "run.json").is_file():
@@ -617,18 +614,18 @@ def index_run(folder: Path) -> RunIndex:
             raise InputError(f"run '{f.name}' is still being written: its trials appear when it ends")
         raise InputError(f"'{f.name}' is not a finished PBSS run (no run.json)")
     try:
-        run = json.loads((f / "run.json").read_text())
-        cfg: RunConfig = from_dict(RunConfig, run["config"])
+        run = read_run_record(f)
+        cfg = run.run_config()
     except (OSError, ValueError, KeyError, TypeError, PbssError) as e:
         raise InputError(f"run '{f.name}' is damaged: run.json cannot be read ({type(e).__name__}: {e})") from None
     p = f / "trajectories.npz"
     if not p.is_file():
         raise InputError(f"run '{f.name}' is damaged: trajectories.npz is missing: re-run it with --force")
     try:
-        with np.load(p) as z:
-            a = {k: z[k] for k in ("candidate_id", "gravity_id", "fell", "rec_offsets", "poses", "forces")}
-            unstable = [str(u) for u in z["unstable"]] if "unstable" in z.files else [""] * len(a["candidate_id"])
-            contacts = z["contacts"] if "contacts" in z.files else None
+        a = trajectory_arrays(p, ("candidate_id", "gravity_id", "fell", "rec_offsets", "poses", "forces", "unstable",
+                                  "contacts"), optional=("contacts",))
+        unstable = [str(u) for u in a["unstable"]]
+        contacts = a.get("contacts")
     except (OSError, ValueError, KeyError, EOFError) as e:
         raise InputError(f"run '{f.name}' is damaged: trajectories.npz cannot be read ({type(e).__name__}: {e})") from None
     tid = [str(x) for x in a["candidate_id"]]
@@ -638,11 +635,11 @@ def index_run(folder: Path) -> RunIndex:
     links: dict[str, dict[str, Any]] = {}
     cands: list[dict[str, Any]] = []
     try:
-        res = json.loads((f / "results.json").read_text())
-        cands = [{"id": str(c["id"]), "mode": str(c["mode"]), "width": float(c["width"])} for c in res["candidates"]]
-        saved = {c["id"]: str(o["outcome"]) for c, o in zip(cands, res["candidates"], strict=True)}
-        links = {str(o["id"]): dict(o["confirmation"]) for o in res["candidates"] if isinstance(o.get("confirmation"), dict)}
-    except (OSError, ValueError, KeyError, TypeError):
+        res = read_results(f / "results.json")
+        cands = [{"id": c.id, "mode": c.mode, "width": c.width} for c in res.candidates]
+        saved = res.outcomes
+        links = {c.id: dict(c.row["confirmation"]) for c in res.candidates if c.confirmation is not None}
+    except InputError:
         pass
     known = {c["id"] for c in cands}
     if not cands or any(t not in known for t in tid):
@@ -658,9 +655,9 @@ def index_run(folder: Path) -> RunIndex:
     half_ok = np.zeros(n, bool)
     forces = np.zeros((n, 3))
     records = np.zeros(n, np.int64)
-    off = a["rec_offsets"]
-    lengths = np.array([off[i + 1] - off[i] for i in order], np.int64)
-    starts = np.array([off[i] for i in order], np.int64)
+    rec = a["rec_offsets"]
+    lengths = np.array([rec[i + 1] - rec[i] for i in order], np.int64)
+    starts = np.array([rec[i] for i in order], np.int64)
     records[:] = lengths
     # trials of equal length at once: a reduction along the last (contiguous) axis sums each row as
     # the 1-D call in pbss_engine.metric.movement does, so the terms are bit-identical (tested)
@@ -712,25 +709,21 @@ class ReplaySource:
     """A run's scene, trial protocol and saved states, loaded once, to serve trials one at a time."""
 
     def __init__(self, index: RunIndex) -> None:
-        from pbss_engine.config import RunConfig, from_dict
         from pbss_engine.scene import load_scene
         from pbss_viz.replay import StateReplayer
 
         self.index = index
         f = index.folder
-        cfg: RunConfig = from_dict(RunConfig, index.run["config"])
+        cfg = index.run.run_config()
         self.cfg = cfg
-        xml = Path(index.run["scene"]["xml"])
+        xml = Path(index.run.scene_xml)
         xml = xml if xml.is_absolute() else f / xml
         if not xml.is_file():
             raise InputError(f"the scene of run '{f.name}' is missing ({xml.name}): re-run it with --force")
         self.scene = load_scene(xml.resolve())
         self.replayer = StateReplayer(self.scene, cfg.trial)
         self.candidates = LazyCandidates(_raw_candidates(f))
-        with np.load(f / "trajectories.npz") as z:
-            self._z = {k: z[k] for k in ("candidate_id", "gravity_id", "mode", "fell", "steps", "rec_offsets",
-                                         "times", "poses", "contacts", "forces", "q_offsets", "qpos", "qpos_times")}
-            self._z["unstable"] = z["unstable"] if "unstable" in z.files else np.full(len(self._z["fell"]), "")
+        self._z = trajectory_arrays(f / "trajectories.npz", TRAJECTORY_KEYS)
         self._where = {(str(c), int(g)): i for i, (c, g) in enumerate(zip(self._z["candidate_id"],
                                                                            self._z["gravity_id"], strict=True))}
         from pbss_viz.geometry import VISUAL_GROUPS, viewed_bodies
@@ -759,22 +752,15 @@ class ReplaySource:
         """One trial's frames (body poses, phase, contact points and forces) and its plots."""
         import mujoco
 
+        from pbss_engine.io.trajectories import trajectory_at
         from pbss_engine.metric import score_poses
-        from pbss_engine.trial import Trajectory
         from pbss_viz.replay import TrialView, interval_movement, running_scores
 
         i = self._where.get((candidate_id, gravity_id))
         cand = self.candidates.get(candidate_id)
         if i is None or cand is None:
             raise NotFound(f"no trial '{candidate_id}/g{gravity_id}' in this run: the trials table lists them")
-        z = self._z
-        r0, r1 = z["rec_offsets"][i], z["rec_offsets"][i + 1]
-        q0, q1 = z["q_offsets"][i], z["q_offsets"][i + 1]
-        traj = Trajectory(candidate_id=candidate_id, gravity_id=gravity_id, mode=str(z["mode"][i]),
-                          times=z["times"][r0:r1], poses=z["poses"][r0:r1], contacts=z["contacts"][r0:r1],
-                          forces=z["forces"][r0:r1].astype(float), qpos=z["qpos"][q0:q1],
-                          qpos_times=z["qpos_times"][q0:q1], fell=bool(z["fell"][i]), steps=int(z["steps"][i]),
-                          unstable=str(z["unstable"][i]))
+        traj = trajectory_at(self._z, i, where=f"{self.index.folder / 'trajectories.npz'}")
         metric = self.index.metric
         score = score_poses(traj.poses, traj.fell, metric, unstable=bool(traj.unstable))
         view = TrialView(cand, traj, score)
@@ -879,21 +865,20 @@ def compare(a: RunIndex, b: RunIndex, name_a: str, name_b: str) -> dict[str, Any
 
     common = [i for i in a.ids if i in ob]
     differ = [{"id": i, "a": oa[i], "b": ob[i]} for i in common if oa[i] != ob[i]]
-    return {"a": {"run": name_a, "counts": counts(oa), "candidates": len(oa), "gripper": a.run.get("gripper", {}).get("name"),
-                  "object": Path(str(a.run.get("object", {}).get("path", "?"))).name},
-            "b": {"run": name_b, "counts": counts(ob), "candidates": len(ob), "gripper": b.run.get("gripper", {}).get("name"),
-                  "object": Path(str(b.run.get("object", {}).get("path", "?"))).name},
+    return {"a": {"run": name_a, "counts": counts(oa), "candidates": len(oa), "gripper": a.run.gripper.name,
+                  "object": Path(a.run.object.path).name},
+            "b": {"run": name_b, "counts": counts(ob), "candidates": len(ob), "gripper": b.run.gripper.name,
+                  "object": Path(b.run.object.path).name},
             "common": len(common), "only_a": len(oa) - len(common), "only_b": len(ob) - len(common),
             "differ": differ}
 
 
 def save_config(idx: RunIndex, metric: MetricConfig) -> Path:
     """Write the run's config with ``metric`` as ``<run>/app/config.json`` (loads with ``--config``)."""
-    from pbss_engine.config import RunConfig, from_dict
     from pbss_engine.config import save_config as dumps
     from pbss_engine.fileio import atomic_write_bytes
 
-    cfg: RunConfig = from_dict(RunConfig, idx.run["config"])
+    cfg = idx.run.run_config()
     out = idx.folder / "app" / "config.json"
     out.parent.mkdir(exist_ok=True)
     atomic_write_bytes(out, dumps(replace(cfg, metric=metric)).encode())

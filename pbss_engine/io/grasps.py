@@ -1,4 +1,6 @@
-"""Datasets: ``grasps.xml`` (PBSS's own format) and ``grasps.npz`` (arrays learners load directly).
+"""Datasets: ``grasps.xml`` (PBSS's own format), ``grasps.npz`` (arrays learners load directly),
+``grasps.h5`` (ACRONYM's layout, with the rejected attempts) and a batch's flat table (CSV or
+Parquet), each written and read here.
 
 Every pose is the object's mesh frame (the mesh file's own origin, after scaling) in ``g_ref``,
 plus its inverse; positions in metres, quaternions wxyz.
@@ -6,6 +8,7 @@ plus its inverse; positions in metres, quaternions wxyz.
 
 from __future__ import annotations
 
+import enum
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -15,16 +18,51 @@ import numpy as np
 
 from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
+from pbss_engine.io.candidates import parse_mode
+from pbss_engine.sampling import GraspMode
 from pbss_engine.transforms import Pose
 
 FRAME_NOTE = "g_ref: origin at the pad midpoint (fingers closed), +Z fingertips->palm, fingers close along +-Y"
 
 
+class GraspKind(str, enum.Enum):
+    """What a row of a grasp file stands for (its ``kind``).
+
+    grasps.xml and grasps.npz (the dataset) hold GOOD and DISCOVERED rows; grasps.h5 follows them
+    with the rejected attempts (every other kind but REFERENCE); an analytic reference set
+    (``pbss evaluate``'s ground truth) is all REFERENCE.
+    """
+
+    GOOD = "good"  # held under every gravity direction from the candidate pose
+    DISCOVERED = "discovered"  # a discovered pose whose confirmation trial was good (id ``<candidate>d``)
+    UNSETTLED = "unsettled"  # a discovered candidate's starting pose: the object moved before it settled
+    UNCONFIRMED = "unconfirmed"  # a discovered pose whose confirmation was not good (id ``<candidate>d``)
+    BAD = "bad"  # the outcomes of rejected candidates, as metric.Outcome names them
+    FALL = "fall"
+    UNSTABLE = "unstable"
+    REFERENCE = "reference"  # an analytic reference grasp (eval_similarity)
+
+    def __str__(self) -> str:
+        return self.value
+
+    @property
+    def confirms(self) -> bool:
+        """Whether the row is a discovered pose, whose id is ``<the candidate that discovered it>d``."""
+        return self in (GraspKind.DISCOVERED, GraspKind.UNCONFIRMED)
+
+    @classmethod
+    def parse(cls, value: str, *, where: str) -> GraspKind:
+        try:
+            return cls(value)
+        except ValueError:
+            raise InputError(f"{where} has kind '{value}': expected one of {', '.join(k.value for k in cls)}") from None
+
+
 @dataclass(frozen=True)
 class Grasp:
     id: str
-    kind: str  # "good" | "discovered"
-    mode: str  # "outer" | "inner"
+    kind: GraspKind
+    mode: GraspMode
     score: float
     width: float  # m
     object_in_gripper: Pose
@@ -65,7 +103,7 @@ def write_grasps_xml(path: Path, gs: GraspSet) -> None:
         el = ET.SubElement(
             root,
             "grasp",
-            {"id": g.id, "kind": g.kind, "mode": g.mode, "score": f"{g.score:.6f}", "width": f"{g.width:.6f}"},
+            {"id": g.id, "kind": g.kind.value, "mode": g.mode, "score": f"{g.score:.6f}", "width": f"{g.width:.6f}"},
         )
         ET.SubElement(el, "object_in_gripper", {"pos": _fmt(g.object_in_gripper.pos), "quat": _fmt(g.object_in_gripper.quat)})
         gi = g.gripper_in_object
@@ -95,11 +133,12 @@ def read_grasps_xml(path: Path) -> GraspSet:
             pose = Pose.from_arrays(
                 [float(x) for x in gi.get("pos", "").split()], [float(x) for x in gi.get("quat", "").split()]
             ).inverse()
+        gid = el.get("id", str(len(grasps)))
         grasps.append(
             Grasp(
-                id=el.get("id", str(len(grasps))),
-                kind=el.get("kind", "good"),
-                mode=el.get("mode", "outer"),
+                id=gid,
+                kind=GraspKind.parse(el.get("kind", "good"), where=f"grasp '{gid}' in '{p}'"),
+                mode=parse_mode(el.get("mode", "outer"), where=f"grasp '{gid}' in '{p}'"),
                 score=float(el.get("score", "1")),
                 width=float(el.get("width", "0")),
                 object_in_gripper=pose,
@@ -126,7 +165,7 @@ def write_grasps_npz(path: Path, gs: GraspSet) -> None:
         "gripper_in_object": np.array([g.gripper_in_object.as_matrix() for g in gs.grasps]).reshape(n, 4, 4),
         "width": np.array([g.width for g in gs.grasps]),
         "score": np.array([g.score for g in gs.grasps]),
-        "kind": np.array([g.kind for g in gs.grasps], dtype=str),
+        "kind": np.array([g.kind.value for g in gs.grasps], dtype=str),
         "mode": np.array([g.mode for g in gs.grasps], dtype=str),
         "id": np.array([g.id for g in gs.grasps], dtype=str),
         "object": np.array(gs.object),
@@ -134,6 +173,41 @@ def write_grasps_npz(path: Path, gs: GraspSet) -> None:
         "scale": np.array(gs.scale),
     }
     atomic_write_bytes(Path(path), npz_bytes(arrays))
+
+
+@dataclass(frozen=True, eq=False)
+class NpzGrasps:
+    """grasps.npz read back, as the arrays it holds: ``object_in_gripper`` and ``gripper_in_object``
+    (n, 4, 4) [m], ``width`` [m] and ``score`` (n,), ``kind``, ``mode``, ``id`` (n,) str."""
+
+    id: np.ndarray
+    kind: np.ndarray
+    mode: np.ndarray
+    score: np.ndarray
+    width: np.ndarray
+    object_in_gripper: np.ndarray
+    gripper_in_object: np.ndarray
+    object: str
+    gripper: str
+    scale: float
+
+    def __len__(self) -> int:
+        return len(self.id)
+
+
+def read_grasps_npz(path: Path) -> NpzGrasps:
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            return NpzGrasps(id=z["id"].astype(str), kind=z["kind"].astype(str), mode=z["mode"].astype(str),
+                             score=z["score"].astype(float), width=z["width"].astype(float),
+                             object_in_gripper=z["object_in_gripper"].reshape(-1, 4, 4),
+                             gripper_in_object=z["gripper_in_object"].reshape(-1, 4, 4),
+                             object=str(z["object"]) if "object" in z.files else "",
+                             gripper=str(z["gripper"]) if "gripper" in z.files else "",
+                             scale=float(z["scale"]) if "scale" in z.files else 1.0)
+    except (OSError, ValueError, KeyError, EOFError) as e:
+        raise InputError(f"cannot read grasps '{p}' ({type(e).__name__}: {e}): is it a PBSS grasps.npz?") from None
 
 
 # -- ACRONYM-style HDF5 and the flat table ---------------------------------------------------------
@@ -184,12 +258,12 @@ def write_grasps_h5(
         q.create_dataset("object_in_gripper", data=label)
         q.create_dataset("score", data=np.array([r.score for r in rows], np.float64))
         p = g.create_group(H5_SOURCE)
-        for key, values in (("id", [r.id for r in rows]), ("kind", [r.kind for r in rows]), ("mode", [r.mode for r in rows])):
+        for key, values in (("id", [r.id for r in rows]), ("kind", [r.kind.value for r in rows]), ("mode", [r.mode for r in rows])):
             p.create_dataset(key, data=np.array(values, dtype=object), dtype=h5py.string_dtype())
         p.create_dataset("width", data=np.array([r.width for r in rows], np.float64))
         if reasons is not None:
             why = ["" for _ in gs.grasps] + list(reasons)
-            links = [r.id[:-1] if r.kind in ("discovered", "unconfirmed") else "" for r in rows]
+            links = [r.id[:-1] if r.kind.confirms else "" for r in rows]
             for key, values in (("reason", why), ("confirms", links)):
                 p.create_dataset(key, data=np.array(values, dtype=object), dtype=h5py.string_dtype())
         if contacts is not None:
