@@ -184,7 +184,8 @@ class Run:
         """
         given = {"pos_th": pos_th, "rot_th": rot_th, "w_t": w_t, "w_r": w_r, "threshold": threshold,
                  "discovered_threshold": discovered_threshold}
-        metric = replace(self.metric, **{k: float(v) for k, v in given.items() if v is not None})
+        kw: dict[str, Any] = {k: float(v) for k, v in given.items() if v is not None}
+        metric = replace(self.metric, **kw)
         loaded = self._loaded or load_run(self.folder)
         results, _, _ = rescore_run(loaded, metric, write=write)
         return replace(self, metric=metric, counts=count_outcomes(results), grasps=_dataset_grasps(results, self.info),

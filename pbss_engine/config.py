@@ -86,7 +86,8 @@ def _check_run(c: RunConfig) -> None:
 
 def to_jsonable(obj: Any) -> Any:
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if not (f.metadata.get("omit_empty") and not getattr(obj, f.name))}
     if isinstance(obj, tuple | list):
         return [to_jsonable(x) for x in obj]
     return obj
@@ -254,7 +255,13 @@ def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None
             node = child
         node[leaf] = value
     _check_one_seed(data)
-    return typing.cast(RunConfig, from_dict(RunConfig, data))
+    cfg = typing.cast(RunConfig, from_dict(RunConfig, data))
+    if cfg.metric.extra:  # an unknown metric fails here, naming the valid ones, before anything runs
+        from pbss_engine.metric.registry import get_metric
+
+        for name in cfg.metric.extra:
+            get_metric(name)
+    return cfg
 
 
 def _check_one_seed(data: dict[str, Any]) -> None:

@@ -15,6 +15,7 @@ import numpy as np
 
 from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
+from pbss_engine.metric.protocol import MetricColumn, npz_arrays, write_h5_qualities
 from pbss_engine.transforms import Pose
 
 FRAME_NOTE = "g_ref: origin at the pad midpoint (fingers closed), +Z fingertips->palm, fingers close along +-Y"
@@ -114,10 +115,11 @@ def read_grasps_xml(path: Path) -> GraspSet:
     )
 
 
-def write_grasps_npz(path: Path, gs: GraspSet) -> None:
+def write_grasps_npz(path: Path, gs: GraspSet, *, metrics: Sequence[MetricColumn] = ()) -> None:
     """Arrays: ``gripper_in_object`` and ``object_in_gripper`` (n, 4, 4), ``width``, ``score``,
     ``kind``, ``mode``, ``id`` (n,) and scalars ``object``, ``gripper``, ``scale``; the file's bytes
-    depend only on the grasps (no zip timestamps)."""
+    depend only on the grasps (no zip timestamps). ``metrics``: the extra metrics' columns, one
+    (n,) float64 array ``<metric>.<field>`` each (NaN where not defined)."""
     from pbss_engine.cache import npz_bytes
 
     n = len(gs.grasps)
@@ -132,6 +134,7 @@ def write_grasps_npz(path: Path, gs: GraspSet) -> None:
         "object": np.array(gs.object),
         "gripper": np.array(gs.gripper),
         "scale": np.array(gs.scale),
+        **npz_arrays(metrics),
     }
     atomic_write_bytes(Path(path), npz_bytes(arrays))
 
@@ -150,6 +153,7 @@ def write_grasps_h5(
     gripper: dict[str, object],
     reasons: Sequence[str] | None = None,
     contacts: Sequence[tuple[int, int, int]] | None = None,
+    metrics: Sequence[MetricColumn] = (),
 ) -> None:
     """One object's grasps, ACRONYM's layout (Eppner et al., ICRA 2021), written atomically.
 
@@ -165,7 +169,8 @@ def write_grasps_h5(
     ``grasps/pbss/confirms`` names, for a discovered or unconfirmed row (id ``<candidate>d``), the
     candidate whose trial discovered it ("" for other rows). contacts: per row (grasps, then rejected),
     the contacts of the left finger, right finger and palm at the trial's last record
-    (``grasps/pbss/finger_contacts_end``, (n, 3) int).
+    (``grasps/pbss/finger_contacts_end``, (n, 3) int). metrics: per row, the extra metrics' columns,
+    each at ACRONYM's place for a quality, ``grasps/qualities/<metric>/<field>`` (with its unit).
     """
     import io
 
@@ -194,6 +199,7 @@ def write_grasps_h5(
                 p.create_dataset(key, data=np.array(values, dtype=object), dtype=h5py.string_dtype())
         if contacts is not None:
             p.create_dataset("finger_contacts_end", data=np.array(contacts, np.int16).reshape(n, 3))
+        write_h5_qualities(g, metrics)
         for group, meta in (("object", obj), ("gripper", gripper)):
             grp = f.create_group(group)
             for key, value in meta.items():

@@ -40,6 +40,8 @@ from pbss_engine.mesh import (
     mass_trust,
 )
 from pbss_engine.metric import Explanation, MetricConfig, Outcome, Score, explain, score_poses, worst
+from pbss_engine.metric.protocol import MetricColumn, MetricSet, TrialMetrics
+from pbss_engine.metric.registry import resolve_metrics
 from pbss_engine.progress import Reporter, task
 from pbss_engine.sampling import Candidate, load_candidates, sample_candidates, save_candidates
 from pbss_engine.scene import PhysicsConfig, Scene, load_scene, prepare_scene
@@ -94,6 +96,7 @@ class CandidateResult:
     final_pose: Pose  # the worst direction's last recorded pose (the new grasp when discovered)
     unstable: tuple[str, ...] = ()  # per gravity direction, why its simulation went bad ("" if it did not)
     explanations: tuple[Explanation, ...] = ()  # per gravity direction, why it is not good (metric.explain)
+    metrics: tuple[TrialMetrics, ...] = ()  # per gravity direction, the extra metrics (metric.extra; () without)
 
     @property
     def outcome(self) -> Outcome:
@@ -129,6 +132,7 @@ class CandidateResult:
                     "outcome": s.outcome.value,
                     **({"unstable": why} if why else {}),
                     **({"reason": self.explanations[i].to_json()} if self.explanations else {}),
+                    **({"metrics": self.metrics[i]} if self.metrics else {}),
                 }
                 for i, (s, why) in enumerate(zip(self.scores, reasons, strict=True))
             ],
@@ -137,6 +141,8 @@ class CandidateResult:
             out["reason"] = self.explanations[self.worst].to_json()
         if self.outcome is Outcome.UNSTABLE:
             out["unstable"] = reasons[self.worst]
+        if self.metrics:  # the worst direction's, as the candidate's score is
+            out["metrics"] = self.metrics[self.worst]
         return out
 
     @property
@@ -146,12 +152,14 @@ class CandidateResult:
 
 
 def score_candidates(
-    candidates: Sequence[Candidate], trajectories: Sequence[Trajectory], metric: MetricConfig
+    candidates: Sequence[Candidate], trajectories: Sequence[Trajectory], metric: MetricConfig,
+    *, extra: MetricSet | None = None,
 ) -> list[CandidateResult]:
     """Pure: re-label every candidate from its saved trajectories under ``metric``.
 
     An unstable trial stays unstable under any thresholds; a candidate without any recorded pose
-    (unstable before the release) keeps its candidate pose as ``final_pose``.
+    (unstable before the release) keeps its candidate pose as ``final_pose``. ``extra``: the
+    extra metrics to compute for every trial (:func:`extra_metrics`; they never change a label).
     """
     by_id: dict[str, list[Trajectory]] = {}
     for t in trajectories:
@@ -175,6 +183,7 @@ def score_candidates(
                 final_pose=Pose.from_array7(last[-1]) if len(last) else c.object_in_gripper,
                 unstable=tuple(t.unstable for t in trajs),
                 explanations=tuple(explain(t.poses, t.contacts, s.outcome) for t, s in zip(trajs, scores, strict=True)),
+                metrics=() if extra is None else tuple(extra.compute(t) for t in trajs),
             )
         )
     return out
@@ -241,6 +250,8 @@ def confirm(
     confirmations: Sequence[Candidate],
     trajectories: Sequence[Trajectory],
     metric: MetricConfig,
+    *,
+    extra: MetricSet | None = None,
 ) -> dict[str, Confirmation]:
     """Pure: per discovered candidate id, its confirmation scored under ``metric``.
 
@@ -251,7 +262,7 @@ def confirm(
     simulated = {c.id: c for c in confirmations}
     wanted = confirmation_candidates(results, candidates)
     have = [c for c in wanted if c.id in simulated and _same_pose(simulated[c.id].object_in_gripper, c.object_in_gripper)]
-    scored = {r.candidate_id: r for r in score_candidates(have, trajectories, metric)}
+    scored = {r.candidate_id: r for r in score_candidates(have, trajectories, metric, extra=extra)}
     return {c.id[: -len(CONFIRM_SUFFIX)]: Confirmation(c.id[: -len(CONFIRM_SUFFIX)], scored.get(c.id)) for c in wanted}
 
 
@@ -336,8 +347,16 @@ def config_digest(cfg: RunConfig, *, salt: str = "") -> str:
     if d.get("physics_backend") == "mujoco":  # the default: digests from before the key existed hold
         d.pop("physics_backend")
     d.pop("metric", None)  # scoring is re-done from trajectories
+    if cfg.metric.extra:  # but extra metrics add to results.json; runs without any keep their digests
+        d["metric_extra"] = list(cfg.metric.extra)
     digest = hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
     return hashlib.sha256(f"{digest}:{salt}".encode()).hexdigest()[:16] if salt else digest
+
+
+def extra_metrics(cfg: RunConfig, metric: MetricConfig | None = None) -> MetricSet | None:
+    """The extra metrics of ``metric.extra`` (default ``cfg.metric``'s) in the context of ``cfg``'s
+    trial and physics; None when there are none. An unknown name is a ConfigError listing the valid."""
+    return resolve_metrics((metric or cfg.metric).extra, trial=cfg.trial, physics=cfg.physics)
 
 
 def default_out(cfg: RunConfig) -> Path:
@@ -567,6 +586,7 @@ class RunFolder:
         self.cfg = cfg
         self.digest = config_digest(cfg, salt=salt)
         self.source = source
+        self.extra = extra_metrics(cfg)  # an unknown metric fails here, before anything is simulated
         self._parts = _check_out(self.out, self.digest, force)
 
     def start(self, prep: Prepared) -> list[Trajectory]:
@@ -614,7 +634,7 @@ class RunFolder:
         timings = dict(prep.timings)
         timings["simulation"] = simulation_s
         t0 = time.perf_counter()
-        results = score_candidates(prep.candidates, trajectories, cfg.metric)
+        results = score_candidates(prep.candidates, trajectories, cfg.metric, extra=self.extra)
         timings["scoring"] = time.perf_counter() - t0
 
         # every discovered pose is tried again from a fresh approach before it may become a grasp
@@ -624,7 +644,7 @@ class RunFolder:
             conf_trajs = simulate_with(conf_cands) if conf_cands else []
         else:
             conf_trajs = simulate_confirmations(out / "scene" / "scene.xml", conf_cands, cfg.trial, workers=workers)
-        confirmed = confirm(results, prep.candidates, conf_cands, conf_trajs, cfg.metric)
+        confirmed = confirm(results, prep.candidates, conf_cands, conf_trajs, cfg.metric, extra=self.extra)
         timings["confirmation"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -635,12 +655,13 @@ class RunFolder:
         gs = grasp_set(results, obj=prep.obj["path"], scale=prep.obj["scale"], gripper=prep.gripper["name"],
                        confirmed=confirmed)
         write_grasps_xml(out / "grasps.xml", gs)
-        write_grasps_npz(out / "grasps.npz", gs)
+        write_grasps_npz(out / "grasps.npz", gs, metrics=row_metrics(self.extra, gs.grasps, results, confirmed))
         rejected, reasons = rejected_attempts(results, confirmed)
         write_grasps_h5(out / "grasps.h5", gs, rejected=rejected, reasons=reasons,
                         contacts=row_contacts([*gs.grasps, *rejected], results, confirmed),
-                        obj=self._h5_object(prep), gripper=self._h5_gripper(prep))
-        write_results(out / "results.json", results, cfg.metric, confirmed=confirmed)
+                        obj=self._h5_object(prep), gripper=self._h5_gripper(prep),
+                        metrics=row_metrics(self.extra, [*gs.grasps, *rejected], results, confirmed))
+        write_results(out / "results.json", results, cfg.metric, confirmed=confirmed, extra=self.extra)
         timings["export"] = time.perf_counter() - t0
         timings["total"] = time.perf_counter() - t_start
         counts = count_outcomes(results)
@@ -726,6 +747,22 @@ def row_contacts(rows: Sequence[Grasp], results: Sequence[CandidateResult],
         if c.result is not None and c.result.explanations:
             ends[cid + CONFIRM_SUFFIX] = c.result.explanations[c.result.worst].contacts_end
     return [ends.get(g.id, (0, 0, 0)) for g in rows]
+
+
+def row_metrics(extra: MetricSet | None, rows: Sequence[Grasp], results: Sequence[CandidateResult],
+                confirmed: dict[str, Confirmation]) -> list[MetricColumn]:
+    """Per dataset row, the extra metrics of the trial it stands for (as :func:`row_contacts`
+    picks it), one column per field; [] without extra metrics."""
+    if extra is None:
+        return []
+    values: dict[str, TrialMetrics] = {}
+    for r in results:
+        if r.metrics:
+            values[r.candidate_id] = r.metrics[r.worst]
+    for cid, c in confirmed.items():
+        if c.result is not None and c.result.metrics:
+            values[cid + CONFIRM_SUFFIX] = c.result.metrics[c.result.worst]
+    return extra.columns([values.get(g.id) for g in rows])
 
 
 def _check_out(out: Path, digest: str, force: bool) -> list[Path]:
@@ -881,10 +918,11 @@ def _counts_text(counts: dict[str, int]) -> str:
 
 
 def write_results(path: Path, results: Sequence[CandidateResult], metric: MetricConfig,
-                  *, confirmed: dict[str, Confirmation] | None = None) -> None:
+                  *, confirmed: dict[str, Confirmation] | None = None, extra: MetricSet | None = None) -> None:
     """``results.json``: every candidate's scores, outcome and reason; a discovered candidate links
     to its confirmation (``confirmation``: id, confirmed, why not, and the confirmation trial's own
-    result, whose ``confirms`` names the candidate)."""
+    result, whose ``confirms`` names the candidate). ``extra``: the extra metrics the results carry,
+    described under ``extra_metrics`` (their values are each candidate's ``metrics``)."""
     from pbss_engine.config import to_jsonable
 
     rows = []
@@ -898,6 +936,8 @@ def write_results(path: Path, results: Sequence[CandidateResult], metric: Metric
             }
         rows.append(row)
     data: dict[str, Any] = {"metric": to_jsonable(metric), "counts": count_outcomes(results)}
+    if extra is not None:
+        data["extra_metrics"] = extra.describe()
     if confirmed is not None:
         data["confirmation"] = confirmation_counts(confirmed)
     data["candidates"] = rows
@@ -984,8 +1024,10 @@ def rescore_run(
     old = json.loads((Path(folder) / "results.json").read_text())
     old_out = {c["id"]: c["outcome"] for c in old["candidates"]}
     t0 = time.perf_counter()
-    results = score_candidates(run.candidates, run.trajectories, metric)
-    confirmed = confirm(results, run.candidates, run.confirmations, run.confirmation_trajectories, metric)
+    extra = extra_metrics(run.config, metric)
+    results = score_candidates(run.candidates, run.trajectories, metric, extra=extra)
+    confirmed = confirm(results, run.candidates, run.confirmations, run.confirmation_trajectories, metric,
+                        extra=extra)
     missing = missing_confirmations(results, run.candidates, confirmed)
     if simulate_missing and missing:
         new = simulate_confirmations(run.scene_xml, missing, run.config.trial, workers=workers or (os.cpu_count() or 1))
@@ -994,7 +1036,7 @@ def rescore_run(
         conf_trajs = [t for t in run.confirmation_trajectories if t.candidate_id not in ids] + new
         save_confirmations(Path(folder), conf, conf_trajs, obj=run.run["object"], gripper=run.run["gripper"]["name"])
         run = replace(run, confirmations=conf, confirmation_trajectories=conf_trajs)
-        confirmed = confirm(results, run.candidates, conf, conf_trajs, metric)
+        confirmed = confirm(results, run.candidates, conf, conf_trajs, metric, extra=extra)
     seconds = time.perf_counter() - t0
     changes: dict[str, int] = {}
     for r in results:
@@ -1004,7 +1046,7 @@ def rescore_run(
     if write:
         d = Path(folder) / "rescored"
         d.mkdir(exist_ok=True)
-        write_results(d / "results.json", results, metric, confirmed=confirmed)
+        write_results(d / "results.json", results, metric, confirmed=confirmed, extra=extra)
         obj = run.run["object"]
         gs = grasp_set(results, obj=obj["path"], scale=obj["scale"], gripper=run.run["gripper"]["name"],
                        confirmed=confirmed)

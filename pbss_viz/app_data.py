@@ -263,7 +263,7 @@ def metric_from_query(base: MetricConfig, query: dict[str, str]) -> MetricConfig
     unknown = sorted(set(query) - set(METRIC_KEYS))
     if unknown:
         raise BadRequest(f"unknown parameter '{unknown[0]}': use {', '.join(METRIC_KEYS)}")
-    kw: dict[str, float] = {}
+    kw: dict[str, Any] = {}  # floats (MetricConfig also holds a non-float field, extra)
     for k, v in query.items():
         try:
             kw[k] = float(v)

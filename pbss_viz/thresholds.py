@@ -13,6 +13,7 @@ import csv
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,8 @@ def sweep_values(metric: MetricConfig, param: str, points: int) -> np.ndarray:
 def _metric_with(metric: MetricConfig, param: str, value: float) -> MetricConfig:
     if param == "threshold":
         return replace(metric, threshold=value, discovered_threshold=max(value, metric.discovered_threshold))
-    return replace(metric, **{param: value})
+    kw: dict[str, Any] = {param: value}  # MetricConfig also holds a non-float field (extra)
+    return replace(metric, **kw)
 
 
 def changes(base: Sequence[CandidateResult], new: Sequence[CandidateResult]) -> dict[str, int]:

@@ -102,9 +102,9 @@ def build_parser(plugins: list[ModuleType]) -> argparse.ArgumentParser:
     run.add_command(sub, plugins)
     for command in (rescore, demo):
         command.add_command(sub)
-    from pbss_engine.cli.commands import batch, evaluate, export, validate
+    from pbss_engine.cli.commands import batch, evaluate, export, metrics, validate
 
-    for command in (evaluate, batch, validate, export):  # they set their handler
+    for command in (evaluate, batch, validate, export, metrics):  # they set their handler
         command.add_command(sub)
     for plugin in plugins:
         if hasattr(plugin, "add_commands"):

@@ -91,6 +91,14 @@ def add_trial(p: argparse.ArgumentParser) -> None:
                    help=f"gravity directions each candidate is tested under: {sets} (default: down)")
 
 
+def add_extra_metrics(p: argparse.ArgumentParser) -> None:
+    """--extra-metric: per-trial metrics to compute besides the score (metric.extra)."""
+    p.add_argument("--extra-metric", action="append", default=None, metavar="NAME",
+                   help="also compute this per-trial metric (repeatable; `pbss metrics` lists them, e.g. hold_slip): "
+                        "its fields go into results.json (metrics.NAME), the app's table and the grasp files; "
+                        "labels do not change (default: none)")
+
+
 def add_object_args(p: argparse.ArgumentParser, *, required: bool = True) -> None:
     """The object mesh (positional), --gripper, --scale, --fit, --material and --bodies."""
     from pbss_engine.mesh import MESH_SUFFIXES
@@ -135,6 +143,7 @@ def run_config(args: argparse.Namespace) -> Any:
         "physics_backend": getattr(args, "physics", None),
         "max_candidates": getattr(args, "max_candidates", None),
         "trial.gravity": getattr(args, "gravity", None),
+        "metric.extra": getattr(args, "extra_metric", None),
         "out": str(args.out) if getattr(args, "out", None) else None,
     }
     return load_config(getattr(args, "config", None), over)
@@ -153,6 +162,8 @@ def metric_from_args(args: argparse.Namespace, base: Any) -> Any:
             d[key] = v
     if getattr(args, "w_t", None) is not None:
         d["w_t"], d["w_r"] = args.w_t, 1.0 - args.w_t
+    if getattr(args, "extra_metric", None):
+        d["extra"] = list(args.extra_metric)
     d["discovered_threshold"] = max(d["discovered_threshold"], d["threshold"])
     return from_dict(MetricConfig, d, "metric")
 

@@ -42,6 +42,7 @@ def add_command(sub: Any) -> None:
     cli_args.add_size(p)
     cli_args.add_sampler(p)
     cli_args.add_trial(p)
+    cli_args.add_extra_metrics(p)
     p.add_argument("--chunk", type=int, default=None, metavar="N",
                    help=f"candidates per work unit and resumable part (default: {RunConfig.chunk_size})")
     p.add_argument("--table", choices=["csv", "parquet"], default="csv",

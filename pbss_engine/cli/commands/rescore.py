@@ -29,6 +29,9 @@ def add_command(sub: Any) -> None:
                         f"(default: the run's, {m.discovered_threshold:g})")
     p.add_argument("--w-t", type=float, default=None,
                    help=f"translation weight, 0..1; rotation weight = 1 - w_t (default: the run's, {m.w_t:g})")
+    p.add_argument("--extra-metric", action="append", default=None, metavar="NAME",
+                   help="compute this per-trial metric into rescored/results.json (repeatable; `pbss metrics` lists "
+                        "them) (default: the run's metric.extra)")
     p.add_argument("--confirm", action="store_true",
                    help="simulate the confirmation trials of discovered poses the new thresholds need and the run "
                         "lacks (default: off, rescoring never simulates; without them such poses are not written)")

@@ -40,6 +40,7 @@ def add_command(sub: Any, plugins: list[ModuleType]) -> None:
                    help="physics engine that steps the trials: mujoco (MuJoCo's C engine) or warp (MuJoCo Warp, "
                         "needs pip install 'pbss[warp]'; a CUDA GPU, else slowly the CPU) (default: mujoco)")
     cli_args.add_trial(p)
+    cli_args.add_extra_metrics(p)
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="run folder (default: recordings/<object>-<gripper>)")
     p.add_argument("--force", action="store_true",

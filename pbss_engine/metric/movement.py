@@ -25,7 +25,7 @@ among the falls.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -60,8 +60,14 @@ class MetricConfig:
     w_r: float = 0.5
     threshold: float = 0.9
     discovered_threshold: float = 0.95
+    # extra per-trial metrics by name (pbss_engine.metric.protocol; they never change a label); left
+    # out of the saved config while empty, so runs without them write the files they always wrote
+    extra: tuple[str, ...] = field(default=(), metadata={"omit_empty": True})
 
     def __post_init__(self) -> None:
+        from pbss_engine.metric.protocol import check_extra_names
+
+        check_extra_names(self.extra)
         for name in ("pos_th", "rot_th", "w_t", "w_r", "threshold", "discovered_threshold"):
             if not np.isfinite(getattr(self, name)):
                 raise ConfigError(f"metric.{name} must be a finite number, got {getattr(self, name)}")
