@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
 
@@ -40,6 +40,7 @@ from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.frames import check_transforms, from_gref, gripper_frames, to_gref
 from pbss_engine.gripper import G_REF, Gripper, gripper_names, load_gripper
+from pbss_engine.metric.protocol import MetricColumn, columns_from_json, columns_json, write_h5_qualities
 from pbss_engine.transforms import mat_to_quat, quat_normalize, quat_to_mat
 
 ReadFormat = Literal["acronym", "graspgen", "mgg", "pbss-xml", "pbss-h5", "pbss-candidates", "npy"]
@@ -366,6 +367,7 @@ class ExportRows:
     mode: list[str]
     score: np.ndarray
     width: np.ndarray
+    metrics: list[MetricColumn] = field(default_factory=list)  # the run's extra metrics per row (metric.extra)
 
 
 def run_rows(run_dir: Path, *, with_discovered: bool = False) -> ExportRows:
@@ -380,7 +382,9 @@ def run_rows(run_dir: Path, *, with_discovered: bool = False) -> ExportRows:
     from pbss_engine.sampling import load_candidates
 
     cands = load_candidates(folder / "candidates.json").candidates
-    res = {c["id"]: c for c in json.loads((folder / "results.json").read_text())["candidates"]}
+    doc = json.loads((folder / "results.json").read_text())
+    res = {c["id"]: c for c in doc["candidates"]}
+    values: list[dict[str, Any] | None] = []  # per row, its trial's extra metrics (results.json's "metrics")
     ids: list[str] = []
     mode: list[str] = []
     mats, label, outcome, kind, score, width = [], [], [], [], [], []
@@ -397,6 +401,7 @@ def run_rows(run_dir: Path, *, with_discovered: bool = False) -> ExportRows:
         mode.append(c.mode)
         score.append(float(r["score"]))
         width.append(float(c.width))
+        values.append(r.get("metrics"))
         if with_discovered and r["outcome"] == "discovered":
             extra.append((c, r))
     for c, r in extra:
@@ -408,8 +413,10 @@ def run_rows(run_dir: Path, *, with_discovered: bool = False) -> ExportRows:
         mode.append(c.mode)
         score.append(float(r["per_gravity"][r["worst_gravity"]]["second_half"]))
         width.append(float(c.width))
+        values.append(((r.get("confirmation") or {}).get("result") or {}).get("metrics"))  # its confirmation's
     return ExportRows(ids, np.array(mats).reshape(-1, 4, 4), np.array(label, bool), outcome, kind, mode,
-                      np.array(score, np.float64), np.array(width, np.float64))
+                      np.array(score, np.float64), np.array(width, np.float64),
+                      columns_from_json(doc.get("extra_metrics") or {}, values))
 
 
 def relative_mesh_path(mesh: str, root: Path | None) -> str:
@@ -457,7 +464,8 @@ def export_run(run_dir: Path, fmt: str, out: Path, *, mesh_root: Path | None = N
         _write_acronym_h5(out, t, rows, mesh=mesh, scale=scale, gripper=gname, record=record, run=run)
         return out
     per_row = {"id": rows.ids, "g_ref": rows.gref.tolist(), "outcome": rows.outcome, "kind": rows.kind,
-               "mode": rows.mode, "score": rows.score.tolist(), "width": rows.width.tolist()}
+               "mode": rows.mode, "score": rows.score.tolist(), "width": rows.width.tolist(),
+               **columns_json(rows.metrics)}
     pbss = {**record, **per_row}
     doc: dict[str, Any]
     if fmt == "acronym":
@@ -521,6 +529,7 @@ def _write_acronym_h5(out: Path, t: np.ndarray, rows: ExportRows, *, mesh: str, 
         for key, values in (("id", rows.ids), ("outcome", rows.outcome), ("kind", rows.kind), ("mode", rows.mode)):
             pb.create_dataset(key, data=np.array(values, dtype=object), dtype=s)
         pb.create_dataset("width", data=rows.width)
+        write_h5_qualities(g, rows.metrics)
         o = f.create_group("object")
         o.create_dataset("file", data=mesh, dtype=s)
         o.create_dataset("scale", data=scale)

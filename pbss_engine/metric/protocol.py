@@ -164,6 +164,16 @@ def write_h5_qualities(grasps_group: Any, columns: Sequence[MetricColumn]) -> No
         ds.attrs["description"] = c.field.description
 
 
+def columns_json(columns: Sequence[MetricColumn]) -> dict[str, Any]:
+    """The JSON exports' ``metrics`` key (nothing without columns): per metric and field its unit,
+    description and per-row ``values`` (null where not defined)."""
+    out: dict[str, dict[str, Any]] = {}
+    for c in columns:
+        out.setdefault(c.metric, {})[c.field.name] = {
+            **c.field.to_json(), "values": [None if not math.isfinite(v) else float(v) for v in c.values]}
+    return {"metrics": out} if out else {}
+
+
 def npz_arrays(columns: Sequence[MetricColumn]) -> dict[str, np.ndarray]:
     """``grasps.npz``'s extra arrays: ``<metric>.<field>`` (n,) float64 per column."""
     return {f"{c.metric}.{c.field.name}": c.values for c in columns}
