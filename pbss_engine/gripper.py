@@ -81,11 +81,36 @@ class Gripper:
 DESCRIPTION_TEXT = "pbss_description"  # custom text of a gripper MJCF: one line saying what it is
 
 
+GRIPPERS_ENV = "PBSS_GRIPPERS"  # more registry folders (os.pathsep-separated), after grippers/
+
+
+def gripper_dirs() -> list[Path]:
+    """The registry's folders: ``grippers/``, then each folder of ``$PBSS_GRIPPERS``."""
+    extra = [Path(p) for p in os.environ.get(GRIPPERS_ENV, "").split(os.pathsep) if p]
+    for d in extra:
+        if not d.is_dir():
+            raise GripperError(f"${GRIPPERS_ENV} names '{d}', which is not a folder: give folders of gripper MJCF "
+                               f"files, separated by '{os.pathsep}'")
+    return [GRIPPER_DIR, *extra]
+
+
+def _registry() -> dict[str, Path]:
+    """Registry name -> MJCF file; a user folder's file may not take a built-in's name."""
+    found: dict[str, Path] = {}
+    for d in gripper_dirs():
+        for p in sorted(d.glob("*.xml")):
+            if p.stem in found:
+                raise GripperError(f"gripper '{p.stem}' is in two registry folders ({found[p.stem]} and {p}): "
+                                   f"rename one of the files (its stem is the gripper's name)")
+            found[p.stem] = p
+    return found
+
+
 def gripper_names() -> list[str]:
-    """The built-in grippers: every MJCF file in ``grippers/``, by file stem (a new gripper is one
-    file there, with its description as custom text ``pbss_description`` and its grip force as
-    the finger actuator's ``forcerange``)."""
-    return sorted(p.stem for p in GRIPPER_DIR.glob("*.xml"))
+    """The registry's grippers: every MJCF file in ``grippers/`` (and the folders of
+    ``$PBSS_GRIPPERS``), by file stem (a new gripper is one file there, with its description as
+    custom text ``pbss_description`` and its grip force as the finger actuator's ``forcerange``)."""
+    return sorted(_registry())
 
 
 def is_mjcf_path(name: str) -> bool:
@@ -106,8 +131,9 @@ def _unknown_gripper(name: str) -> GripperError:
 
 def load_gripper(name: str, *, finger_actuator: str | None = None) -> Gripper:
     """A gripper by registry name, MJCF path, or ``menagerie:<robot>[/<entry>]``."""
-    if name in gripper_names():
-        return _builtin(name)
+    registry = _registry()
+    if name in registry:
+        return _builtin(name, registry[name])
     if name.startswith("menagerie:"):
         return _from_menagerie(name[len("menagerie:") :], finger_actuator=finger_actuator)
     if is_mjcf_path(name):
@@ -294,9 +320,8 @@ def pad_midpoint(model: mujoco.MjModel, ctrl: float = CTRL_CLOSED) -> np.ndarray
     return np.asarray((lp + rp) / 2.0)
 
 
-def _builtin(name: str) -> Gripper:
-    """A gripper of the registry folder: everything PBSS needs to know about it is in its file."""
-    path = GRIPPER_DIR / f"{name}.xml"
+def _builtin(name: str, path: Path) -> Gripper:
+    """A gripper of a registry folder: everything PBSS needs to know about it is in its file."""
     xml = path.read_text()
     spec = mujoco.MjSpec.from_string(xml)
     _check_standard(spec, str(path))
@@ -308,7 +333,7 @@ def _builtin(name: str) -> Gripper:
             (f'<custom><text name="{DESCRIPTION_TEXT}" data="..."/></custom>', not description),
             (f"a forcerange on actuator '{FINGER_ACTUATOR}' (twice the per-finger force [N])",
              not np.isfinite(force_n))) if bad]
-        raise GripperError(f"built-in gripper '{path}' lacks {' and '.join(missing)}: add it as in "
+        raise GripperError(f"registry gripper '{path}' lacks {' and '.join(missing)}: add it as in "
                            "grippers/franka_hand.xml")
     return _measured(name, description, str(path), xml, force_n)
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from pbss_engine.errors import InputError, PbssError
 from pbss_engine.metric import HELD_M, HELD_RAD, OUTCOME_RANK, MetricConfig, Outcome, explain
+from pbss_engine.metric.protocol import MetricColumn, columns_from_json
 
 OUTCOMES: tuple[str, ...] = tuple(o.value for o in Outcome)
 _RANK = np.array([OUTCOME_RANK[o] for o in Outcome], np.int64)  # by outcome code (the order of OUTCOMES)
@@ -316,6 +317,8 @@ class RunIndex:
     off_centring_mm: np.ndarray | None = field(default=None, repr=False)  # (c,) per candidate, NaN: not evaluated
     survived: np.ndarray | None = field(default=None, repr=False)  # (c,) int8: 1/0 survived `pbss eval`'s perturbations, -1 not tried
     file_labels: np.ndarray | None = field(default=None, repr=False)  # (c,) int8: a validated file's own label 1/0, -1 unknown
+    # per trial, the run's extra metrics (metric.extra), one column per field, as results.json has them
+    extra: list[MetricColumn] = field(default_factory=list, repr=False)
 
     @property
     def trial_count(self) -> int:
@@ -456,8 +459,24 @@ class RunIndex:
                     "file_label": _opt_bool(self.file_labels, c),
                     "agrees": None if self.file_labels[c] < 0 or cand_out[c] == "unstable"
                     else (cand_out[c] == "good") == bool(self.file_labels[c])}),
+                **self._extra_values(i),
             })
         return rows
+
+    def _extra_values(self, i: int) -> dict[str, Any]:
+        """Trial ``i``'s extra metrics as results.json nests them (``metrics``; nothing without any)."""
+        out: dict[str, dict[str, float | None]] = {}
+        for col in self.extra:
+            v = float(col.values[i])
+            out.setdefault(col.metric, {})[col.field.name] = v if np.isfinite(v) else None
+        return {"metrics": out} if out else {}
+
+    def extra_columns(self) -> list[dict[str, Any]]:
+        """The extra metrics as the page's generic columns: key ``<metric>.<field>``, unit,
+        description and per-trial values (null where not defined)."""
+        return [{"key": f"{c.metric}.{c.field.name}", "metric": c.metric, "field": c.field.name, "unit": c.field.unit,
+                 "description": c.field.description,
+                 "values": [float(v) if np.isfinite(v) else None for v in c.values]} for c in self.extra]
 
     def _reason_numbers(self, i: int) -> dict[str, Any]:
         if self.translation is None or self.rotation is None or self.contacts_end is None:
@@ -490,6 +509,7 @@ class RunIndex:
             "rotation": None if self.rotation is None else self.rotation.tolist(),
             "contacts_end": None if self.contacts_end is None else self.contacts_end.tolist(),
             "held": {"m": HELD_M, "rad": HELD_RAD},
+            "extra": self.extra_columns(),
             "candidates": {"id": self.ids, "mode": self.modes, "width": np.round(self.widths, 6).tolist(),
                            "saved_outcome": self.saved, "candidate_outcome": cand_out,
                            "off_centring_mm": opt(self.off_centring_mm, 4),
@@ -637,6 +657,7 @@ def index_run(folder: Path) -> RunIndex:
     saved: dict[str, str] = {}
     links: dict[str, dict[str, Any]] = {}
     cands: list[dict[str, Any]] = []
+    res: dict[str, Any] = {}
     try:
         res = json.loads((f / "results.json").read_text())
         cands = [{"id": str(c["id"]), "mode": str(c["mode"]), "width": float(c["width"])} for c in res["candidates"]]
@@ -690,6 +711,7 @@ def index_run(folder: Path) -> RunIndex:
     ids = [str(cands[c]["id"]) for c in used]
     off, surv = _per_grasp(f, ids)
     saved_ids = [saved.get(i, "") for i in ids]
+    extra = _extra_metrics(res, [(tid[i], int(a["gravity_id"][i])) for i in order])
     return RunIndex(
         folder=f, run=run, metric=cfg.metric, off_centring_mm=off, survived=surv,
         file_labels=_file_labels(f, run, ids, saved_ids),
@@ -702,7 +724,25 @@ def index_run(folder: Path) -> RunIndex:
         forces=forces, records=records, saved=saved_ids, eval_report=report,
         translation=None if moved is None else moved[0], rotation=None if moved is None else moved[1],
         contacts_end=None if moved is None else moved[2], confirmation={i: links[i] for i in ids if i in links},
+        extra=extra,
     )
+
+
+def _extra_metrics(res: dict[str, Any], trials: Sequence[tuple[str, int]]) -> list[MetricColumn]:
+    """Per trial (candidate id, gravity id), the extra metrics results.json saved (its
+    ``extra_metrics`` says which, with units): no registry needed, so a run's metrics show in an
+    app that lacks the package that computed them."""
+    described = res.get("extra_metrics") if isinstance(res, dict) else None
+    if not isinstance(described, dict) or not described:
+        return []
+    per: dict[tuple[str, int], Any] = {}
+    for c in res.get("candidates", []):
+        for g in c.get("per_gravity", []):
+            per[(str(c.get("id")), int(g.get("gravity_id", -1)))] = g.get("metrics")
+    try:
+        return columns_from_json(described, [per.get(t) for t in trials])
+    except (TypeError, ValueError, AttributeError):
+        return []  # a hand-edited results.json: the table shows without them
 
 
 # -- one trial's replay --------------------------------------------------------------------------

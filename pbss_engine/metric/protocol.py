@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -108,7 +108,11 @@ class MetricSet:
     context: MetricContext
 
     def compute(self, trajectory: Trajectory) -> TrialMetrics:
-        """Every metric of one trial; values are checked (one per field, finite or None)."""
+        """Every metric of one trial; values are checked (one per field, finite or None).
+
+        The trial is taken as trajectories.npz keeps it (forces in float32), so a metric computed
+        during a run and one computed later from the saved run agree bit for bit."""
+        trajectory = replace(trajectory, forces=np.asarray(trajectory.forces, np.float32).astype(float))
         out: TrialMetrics = {}
         for m in self.metrics:
             got = dict(m.compute(trajectory, self.context))

@@ -14,7 +14,7 @@ const $ = (id) => document.getElementById(id);
 const S = {
   runs: [], run: null, data: null, metric: null, base: null, lab: null,
   view: [], sortKey: null, sortDir: 1, sel: -1, chips: new Set(OUTCOMES), scene: null, sceneRun: null,
-  replay: null, compareA: null,
+  replay: null, compareA: null, extra: [],
 };
 window.pbss = S;  // for scripts and the benchmark
 
@@ -118,6 +118,7 @@ async function openRun(run) {
   S.data = d;
   S.base = { ...d.metric };
   prepareColumns(d);
+  paintHead(d.columns.extra || []);
   setMetric({ ...d.metric });
   const gs = [...new Set(d.trials.map((t) => t.gravity_id))];
   $('f-gravity').innerHTML = '<option value="">any gravity</option>' + gs.map((g) => `<option value="${g}">g${g}</option>`).join('');
@@ -147,6 +148,7 @@ function rowsFromColumns(c, gravity) {
       confirmed: k.confirmed ? k.confirmed[j] : null, why_not: k.why_not ? k.why_not[j] : null,
     };
   }
+  for (const x of c.extra || []) for (let i = 0; i < n; i++) rows[i][`x:${x.key}`] = x.values[i];
   return rows;
 }
 
@@ -437,7 +439,18 @@ const COLS = [
   ['robust', 'robust'],
 ];
 const TIPS = { reason: 'why it is not good (under these thresholds): dropped, pivoted, slid, crept or unstable', st: 'St = max(0, 1 − tm/pos_th)', sr: 'Sr = max(0, 1 − rm/rot_th)', tm: 'mean movement per record interval [mm]', rm: 'mean 1 − (q·q′)² per interval', second_half: 'score of the second half of the recording', width: 'candidate width [mm]', force_left: 'mean normal force, left finger [N]', force_right: 'mean normal force, right finger [N]', force_palm: 'mean normal force, palm [N]', off_centring_mm: 'off-centring [mm] (pbss eval)', robust: 'still in the hand under every pbss eval perturbation', file_label: "a validated file's own label (bold: PBSS disagrees)" };
-$('table-head').innerHTML = COLS.map(([h, k]) => `<span data-sort="${k || ''}" title="${TIPS[k] || ''}">${h}</span>`).join('');
+// the run's extra metrics (metric.extra) follow as generic columns: one per field, named by
+// results.json's extra_metrics, sortable like the others (nothing here knows any metric)
+const esc = (s) => String(s).replace(/[&<>"']/g, (ch) => `&#${ch.charCodeAt(0)};`);
+function paintHead(extra) {
+  S.extra = extra;
+  $('table-head').innerHTML = COLS.map(([h, k]) => `<span data-sort="${k || ''}" title="${TIPS[k] || ''}">${h}</span>`).join('') +
+    extra.map((x) => `<span data-sort="x:${esc(x.key)}" data-testid="extra-head" title="${esc(x.metric)}: ${esc(x.description)}${x.unit ? ` [${esc(x.unit)}]` : ''}">${esc(x.field)}${x.unit ? ` ${esc(x.unit)}` : ''}</span>`).join('');
+  let css = $('extra-cols');
+  if (!css) { css = document.createElement('style'); css.id = 'extra-cols'; document.head.appendChild(css); }
+  css.textContent = extra.length ? `#table-head, .trow { grid-template-columns: ${getComputedStyle($('table-head')).gridTemplateColumns.split(' ').slice(0, COLS.length - 1).join(' ')} 50px ${extra.map(() => '76px').join(' ')} 1fr; } #table-rows, #table-spacer { width: ${860 + 78 * extra.length}px; }` : '';
+}
+paintHead([]);
 $('table-head').addEventListener('click', (ev) => {
   const k = ev.target.dataset.sort;
   if (!k) return;
@@ -549,7 +562,8 @@ function paintRows() {
       `<span>${fmt(d.score[i])}</span><span>${fmt(lt.st, 2)}</span><span>${fmt(lt.sr, 2)}</span>` +
       `<span>${fmt(t.tm * 1000, 4)}</span><span>${fmt(t.rm)}</span><span>${fmt(lt.second_half, 2)}</span><span>${fmt(t.width * 1000, 1)}</span>` +
       `<span>${fmt(t.force_left, 1)}</span><span>${fmt(t.force_right, 1)}</span><span>${fmt(t.force_palm, 1)}</span>` +
-      `<span>${t.off_centring_mm === null ? '' : fmt(t.off_centring_mm, 2)}</span><span data-testid="row-robust">${t.robust === null ? '' : t.robust ? 'held' : 'lost'}</span></div>`);
+      `<span>${t.off_centring_mm === null ? '' : fmt(t.off_centring_mm, 2)}</span><span data-testid="row-robust">${t.robust === null ? '' : t.robust ? 'held' : 'lost'}</span>` +
+      S.extra.map((x) => `<span data-testid="row-extra">${fmt(t[`x:${x.key}`])}</span>`).join('') + '</div>');
   }
   $('table-rows').innerHTML = out.join('');
 }

@@ -9,8 +9,8 @@ from typing import Any
 
 def add_command(sub: Any) -> None:
     p = sub.add_parser("grippers", help="list the built-in grippers",
-                       description="The built-in grippers with their opening and grip force; any MJCF "
-                                   "hand or menagerie:<robot> works too.")
+                       description="The registry's grippers (grippers/ and the folders of $PBSS_GRIPPERS) "
+                                   "with their opening and grip force; any MJCF hand or menagerie:<robot> works too.")
     p.add_argument("--json", action="store_true", help="print a JSON list instead of a table (default: table)")
 
 
