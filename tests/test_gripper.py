@@ -68,6 +68,43 @@ def test_a_new_gripper_is_one_file(tmp_path: Path, monkeypatch: pytest.MonkeyPat
         gmod.load_gripper("bare")
 
 
+def test_a_users_gripper_folder_joins_the_registry_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """One MJCF dropped into a folder named by $PBSS_GRIPPERS, no other edit: listed by `pbss
+    grippers`, loaded by name with the file's description and force, and run by `pbss run`."""
+    import json
+
+    import trimesh
+
+    from pbss_engine.cli import main
+
+    hands = tmp_path / "hands"
+    hands.mkdir()
+    xml = (GRIPPER_DIR / "franka_hand.xml").read_text()
+    (hands / "my_hand.xml").write_text(xml.replace('data="Franka Emika Panda Hand"', 'data="my strong hand"')
+                                       .replace('forcerange="-140 140"', 'forcerange="-300 300"'))
+    monkeypatch.setenv("PBSS_GRIPPERS", str(hands))
+    assert "my_hand" in gripper_names() and "franka_hand" in gripper_names()
+    assert main(["grippers", "--json"]) == 0
+    listed = {g["name"]: g for g in json.loads(capsys.readouterr().out)}
+    assert (listed["my_hand"]["description"], listed["my_hand"]["force_n"]) == ("my strong hand", 150.0)
+    mesh = tmp_path / "box.obj"
+    trimesh.creation.box((0.04, 0.03, 0.05)).export(mesh)
+    out = tmp_path / "run"
+    assert main(["run", str(mesh), "--gripper", "my_hand", "--max-candidates", "2", "--samples", "40",
+                 "--workers", "1", "--quiet", "--out", str(out), "--cache", str(tmp_path / "cache")]) == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["gripper"]["name"] == "my_hand" and run["gripper"]["force_n"] == 150.0
+    assert run["gripper"]["source"] == str(hands / "my_hand.xml") and run["trials"] == 2
+    # a name taken twice, or a folder that is not one, is one clear error
+    (hands / "franka_hand.xml").write_text(xml)
+    with pytest.raises(GripperError, match="two registry folders"):
+        load_gripper("my_hand")
+    monkeypatch.setenv("PBSS_GRIPPERS", str(tmp_path / "nowhere"))
+    with pytest.raises(GripperError, match="PBSS_GRIPPERS names .* not a folder"):
+        gripper_names()
+
+
 def test_builtin_sizes_match_real_hands() -> None:
     franka = load_gripper("franka_hand").geometry
     robotiq = load_gripper("robotiq_2f85").geometry
