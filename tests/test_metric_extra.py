@@ -49,7 +49,7 @@ def trajectory(trial: TrialConfig, *, n: int | None = None, v: float = 0.0, w_de
     k = np.maximum(0, np.arange(n) - first)
     poses = np.zeros((n, 7))
     poses[:, 0] = 0.01 + v * k  # an offset, so the slip is a difference and not a position
-    poses[:, 3:7] = np.array([quat_z(w_deg * x) for x in k])
+    poses[:, 3:7] = np.array([quat_z(w_deg * x) for x in k]).reshape(n, 4)
     times = (trial.close_steps + np.arange(n) * trial.record_every) * dt
     return Trajectory("c", 0, "outer", times, poses,
                       np.ones((n, 3), np.int16) if contacts is None else contacts,
@@ -317,3 +317,30 @@ def test_rescore_computes_an_extra_metric_on_a_saved_run(runs: dict[str, Path], 
     want = json.loads((runs["extra"] / "results.json").read_text())
     assert [c["metrics"]["hold_slip"] for c in doc["candidates"]] == [c["metrics"]["hold_slip"] for c in want["candidates"]]
     assert main(["rescore", str(run), "--extra-metric", "nope"]) == 2
+
+
+def test_the_docs_example_is_a_working_metric() -> None:
+    """docs/metrics.md's "write one" code, run as it stands: it follows the protocol and computes."""
+    import re
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "metrics.md").read_text()
+    code = re.search(r"```python\n(# my_metrics.py\n.*?)```", text, re.S)
+    assert code is not None
+    ns: dict[str, object] = {}
+    exec(compile(code.group(1), "docs/metrics.md", "exec"), ns)  # noqa: S102
+    trial = TrialConfig()
+    forces = np.zeros((trial.nrecord, 3))
+    forces[-1, 2] = 3.5
+    contacts = np.zeros((trial.nrecord, 3), np.int16)
+    contacts[-1, 2] = 2
+    m = register_metric(ns["PalmTouch"])  # type: ignore[arg-type]
+    try:
+        from pbss_engine.metric import resolve_metrics
+
+        extra = resolve_metrics(["palm_touch"], trial=trial, physics=PhysicsConfig())
+        assert extra is not None and m.name == "palm_touch"
+        got = extra.compute(trajectory(trial, forces=forces, contacts=contacts))
+        assert got == {"palm_touch": {"touching": 1.0, "force_n": 3.5}}
+        assert extra.compute(trajectory(trial, n=0)) == {"palm_touch": {"touching": None, "force_n": None}}
+    finally:
+        unregister_metric("palm_touch")
