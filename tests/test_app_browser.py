@@ -437,3 +437,55 @@ def test_why_column_and_reason_filter_then_the_replay_says_why(app_url: str, bro
     assert f"L {c[0]} R {c[1]} palm {c[2]}" in title, title
     page.close()
     p.check_clean()
+
+
+def test_extra_metrics_are_generic_columns(browser: object, tmp_path: Path, cache_dir: Path) -> None:
+    """A run with an extra metric (hold_slip): one sortable column per field, headed by results.json's
+    names and units, aligned with its cells, showing the API's values; the page knows no metric."""
+    import trimesh
+
+    from pbss_engine.config import load_config
+    from pbss_engine.pipeline import run_pipeline
+
+    mesh = tmp_path / "box.obj"
+    trimesh.creation.box((0.04, 0.03, 0.05)).export(mesh)
+    cfg = load_config(None, {"object": str(mesh), "max_candidates": 5, "sampler.num_samples": 40, "workers": 1,
+                             "metric.extra": ["hold_slip"]})
+    run_pipeline(cfg, out=tmp_path / "rec" / "slip", cache_dir=cache_dir)
+    proc, url = _start("app", str(tmp_path / "rec"), "--no-browser", "--serve-for", "120")
+    try:
+        p = Page(browser)
+        page = p.page
+        page.goto(url + "?run=slip")
+        page.wait_for_selector("[data-testid=trial-row]")
+        heads = page.eval_on_selector_all("[data-testid=extra-head]", "hs => hs.map(h => h.textContent)")
+        assert heads == ["slip_mm mm", "slip_deg deg", "slip_rate_mm_s mm/s", "grip_force_n N", "held_fraction"]
+        tip = page.get_attribute("[data-testid=extra-head]", "title")
+        assert tip is not None and tip.startswith("hold_slip: ") and "[mm]" in tip
+        # scrolled sideways as a user reaches them, each column's header sits over its cells (the grid
+        # has a track per extra field, and the header follows the table's scroll)
+        page.evaluate("document.getElementById('table').scrollLeft = 100000")
+        page.wait_for_function("document.getElementById('table-head').scrollLeft > 0")
+        hx = page.eval_on_selector_all("[data-testid=extra-head]", "hs => hs.map(h => h.getBoundingClientRect().left)")
+        cx = page.eval_on_selector_all("[data-testid=trial-row]:first-child [data-testid=row-extra]",
+                                       "cs => cs.map(c => c.getBoundingClientRect().left)")
+        assert len(hx) == len(cx) == 5 and max(abs(a - b) for a, b in zip(hx, cx, strict=True)) < 2, (hx, cx)
+        rows = _api(url, "/api/runs/slip/trials")["trials"]
+        # sort by slip_mm: the cells follow the API's values, in order, formatted as the page formats numbers
+        page.click("[data-testid=extra-head] >> nth=0")
+        page.wait_for_function("window.pbss.sortKey === 'x:hold_slip.slip_mm'")
+        want = sorted(r["metrics"]["hold_slip"]["slip_mm"] for r in rows)  # type: ignore[index,attr-defined]
+        cells = page.eval_on_selector_all("[data-testid=trial-row]",
+                                          "rs => rs.map(r => r.querySelectorAll('[data-testid=row-extra]')[0].textContent)")
+
+        def js_fmt(x: float) -> str:  # app.js fmt(x): 3 decimals, exponent below 1e-3
+            if x != 0 and (abs(x) < 1e-3 or abs(x) >= 1e4):
+                m, e = f"{x:.2e}".split("e")
+                return f"{m}e{int(e):+d}"
+            return f"{x:.3f}"
+
+        assert cells == [js_fmt(x) for x in want] and len(cells) == 5 and all(cells)
+        page.close()
+        p.check_clean()
+    finally:
+        _stop(proc)
