@@ -118,6 +118,17 @@ def test_the_registry_has_the_built_in_and_names_the_valid_ones() -> None:
         MetricConfig(extra=("hold_slip", "hold_slip"))
 
 
+def test_an_unknown_metric_on_the_command_line_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from pbss_engine.cli import main
+
+    mesh = tmp_path / "box.obj"
+    trimesh.creation.box((0.04, 0.03, 0.05)).export(mesh)
+    assert main(["run", str(mesh), "--extra-metric", "hold_slp", "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "did you mean 'hold_slip'" in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists()  # refused before anything was written
+
+
 class Bare:
     name = "bare"
     description = "no fields"
