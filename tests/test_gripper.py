@@ -43,7 +43,8 @@ def test_builtin_facts_come_from_the_file(name: str) -> None:
     """Description (custom text pbss_description) and grip force (half the finger actuator's
     forcerange) are read from the MJCF, nothing typed beside it."""
     g = load_gripper(name)
-    spec = mujoco.MjSpec.from_file(str(GRIPPER_DIR / f"{name}.xml"))
+    assert Path(g.source).name == f"{name}.xml"  # grippers/ or a $PBSS_GRIPPERS folder
+    spec = mujoco.MjSpec.from_file(g.source)
     assert g.description == {t.name: t.data for t in spec.texts}["pbss_description"]
     assert g.force_n == pytest.approx(0.5 * float(np.abs(spec.actuator(FINGER_ACTUATOR).forcerange).max()))
     assert g.force_n > 0 and g.description
