@@ -69,6 +69,7 @@ def test_a_new_gripper_is_one_file(tmp_path: Path, monkeypatch: pytest.MonkeyPat
         gmod.load_gripper("bare")
 
 
+@pytest.mark.slow
 def test_a_users_gripper_folder_joins_the_registry_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                               capsys: pytest.CaptureFixture[str]) -> None:
     """One MJCF dropped into a folder named by $PBSS_GRIPPERS, no other edit: listed by `pbss

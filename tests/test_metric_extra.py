@@ -221,6 +221,7 @@ def strip_metrics(doc: dict[str, object]) -> dict[str, object]:
     return walk(doc)  # type: ignore[return-value]
 
 
+@pytest.mark.slow
 def test_extra_metrics_add_to_results_json_and_change_nothing_else(runs: dict[str, Path]) -> None:
     plain, extra = runs["plain"], runs["extra"]
     doc = json.loads((extra / "results.json").read_text())
@@ -247,6 +248,7 @@ def test_extra_metrics_add_to_results_json_and_change_nothing_else(runs: dict[st
     assert p_run["config_digest"] == pipeline.config_digest(load_config(None, {**p_run["config"], "out": ""}))
 
 
+@pytest.mark.slow
 def test_extra_metrics_in_grasps_npz_and_h5(runs: dict[str, Path]) -> None:
     extra = runs["extra"]
     res = {c["id"]: c for c in json.loads((extra / "results.json").read_text())["candidates"]}
@@ -266,6 +268,7 @@ def test_extra_metrics_in_grasps_npz_and_h5(runs: dict[str, Path]) -> None:
         assert list(f["grasps/qualities"]) == ["pbss"]
 
 
+@pytest.mark.slow
 def test_extra_metrics_in_the_export_formats(runs: dict[str, Path], tmp_path: Path) -> None:
     from pbss_engine.interchange import export_run
 
@@ -282,6 +285,7 @@ def test_extra_metrics_in_the_export_formats(runs: dict[str, Path], tmp_path: Pa
     assert "metrics" not in plain["pbss"]
 
 
+@pytest.mark.slow
 def test_extra_metrics_in_the_app_api(runs: dict[str, Path]) -> None:
     from pbss_viz.app_server import AppServer
 
@@ -308,6 +312,7 @@ def test_extra_metrics_in_the_app_api(runs: dict[str, Path]) -> None:
     assert by_key["end_height.z_mm"]["values"] == [r["metrics"]["end_height"]["z_mm"] for r in rows]  # type: ignore[attr-defined]
 
 
+@pytest.mark.slow
 def test_plain_runs_show_no_extra_columns(runs: dict[str, Path]) -> None:
     from pbss_viz.app_data import index_run
 
@@ -315,6 +320,7 @@ def test_plain_runs_show_no_extra_columns(runs: dict[str, Path]) -> None:
     assert idx.extra == [] and idx.columns()["extra"] == [] and all("metrics" not in r for r in idx.rows())
 
 
+@pytest.mark.slow
 def test_rescore_computes_an_extra_metric_on_a_saved_run(runs: dict[str, Path], tmp_path: Path) -> None:
     """A run saved without it gets it from its trajectories, without simulating."""
     import shutil
