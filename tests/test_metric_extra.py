@@ -361,3 +361,40 @@ def test_the_docs_example_is_a_working_metric() -> None:
         assert extra.compute(trajectory(trial, n=0)) == {"palm_touch": {"touching": None, "force_n": None}}
     finally:
         unregister_metric("palm_touch")
+
+
+class Broken:
+    name = "broken"
+    description = "a metric with a bug"
+    fields = (MetricField("x", "", "nothing"),)
+
+    def compute(self, trajectory: Trajectory, context: MetricContext) -> Mapping[str, float | None]:
+        return {"x": 1.0 / 0}
+
+
+@pytest.mark.slow
+def test_a_failing_metric_is_one_line_and_loses_no_trial(tmp_path: Path, cache_dir: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """A metric that raises stops the run with one line naming it; the simulated trials stay in
+    parts/, and the run started again with the metric fixed resumes from them."""
+    from pbss_engine.cli import main
+
+    mesh = tmp_path / "box.obj"
+    trimesh.creation.box((0.04, 0.03, 0.05)).export(mesh)
+    argv = ["run", str(mesh), "--max-candidates", "3", "--samples", "40", "--workers", "1", "--quiet",
+            "--extra-metric", "broken", "--out", str(tmp_path / "run"), "--cache", str(cache_dir)]
+    register_metric(Broken)
+    try:
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "metric 'broken' failed on trial" in err and "ZeroDivisionError" in err
+        assert list((tmp_path / "run" / "parts").glob("part_*.npz")) and not (tmp_path / "run" / "run.json").exists()
+        fixed = type("Fixed", (Broken,), {"compute": lambda self, t, c: {"x": 1.0}})
+        register_metric(fixed)
+        assert main(argv) == 0
+    finally:
+        unregister_metric("broken")
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert run["resumed_candidates"] == 3 and run["trials"] == 3
+    doc = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert [c["metrics"] for c in doc["candidates"]] == [{"broken": {"x": 1.0}}] * 3

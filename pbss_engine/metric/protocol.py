@@ -115,7 +115,12 @@ class MetricSet:
         trajectory = replace(trajectory, forces=np.asarray(trajectory.forces, np.float32).astype(float))
         out: TrialMetrics = {}
         for m in self.metrics:
-            got = dict(m.compute(trajectory, self.context))
+            try:
+                got = dict(m.compute(trajectory, self.context))
+            except Exception as e:  # a metric's own bug, told in one line (the simulated trials are kept)
+                raise ConfigError(f"metric '{m.name}' failed on trial {trajectory.candidate_id}/g{trajectory.gravity_id} "
+                                  f"({type(e).__name__}: {e}): fix its compute(), then run again (the run resumes) "
+                                  "or `pbss rescore --extra-metric`") from None
             names = [f.name for f in m.fields]
             if set(got) != set(names):
                 raise ConfigError(f"metric '{m.name}' returned fields {sorted(got)}, but declares {names}: "

@@ -31,17 +31,21 @@ _ADDED: dict[str, Metric] = {}  # register_metric's, in this process
 
 def _check_metric(m: Any, where: str) -> Metric:
     if isinstance(m, type):
-        m = m()
+        try:
+            m = m()
+        except TypeError as e:
+            raise ConfigError(f"{where}: the metric class {m.__name__} must be callable with no arguments ({e})") from None
     if not isinstance(m, Metric):
         raise ConfigError(f"{where} is not a PBSS metric: it needs name, description, fields and compute() "
                           "(pbss_engine.metric.Metric, docs/metrics.md)")
     if not isinstance(m.name, str) or not NAME_RE.match(m.name) or m.name in RESERVED_NAMES:
         raise ConfigError(f"{where}: metric name {m.name!r} must be lower-case letters, digits and _ (at most 40, "
                           f"starting with a letter), and not {' or '.join(sorted(RESERVED_NAMES))}")
-    names = [f.name for f in m.fields]
-    if not names or not all(isinstance(f, MetricField) and NAME_RE.match(f.name) for f in m.fields):
+    fields = tuple(m.fields) if isinstance(m.fields, tuple | list) else ()
+    if not fields or not all(isinstance(f, MetricField) and NAME_RE.match(f.name) for f in fields):
         raise ConfigError(f"{where}: metric '{m.name}' needs at least one MetricField, each named in lower-case "
                           "letters, digits and _")
+    names = [f.name for f in fields]
     if len(set(names)) != len(names):
         raise ConfigError(f"{where}: metric '{m.name}' names a field twice: {', '.join(names)}")
     return m
@@ -54,8 +58,8 @@ def registered_metrics() -> dict[str, Metric]:
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         try:
             m = _check_metric(ep.load(), f"entry point {ep.name} ({ep.value})")
-        except ImportError as e:
-            raise ConfigError(f"metric entry point {ep.name} ({ep.value}) cannot be imported ({e}): reinstall the "
+        except (ImportError, AttributeError) as e:
+            raise ConfigError(f"metric entry point {ep.name} ({ep.value}) cannot be loaded ({e}): reinstall the "
                               "package that provides it, or uninstall it") from None
         out[m.name] = m
     out.update(_ADDED)
