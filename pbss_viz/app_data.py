@@ -29,10 +29,11 @@ import numpy as np
 
 from pbss_engine.errors import InputError, PbssError
 from pbss_engine.io.candidates import candidate_records
-from pbss_engine.io.results import read_results
+from pbss_engine.io.results import ResultsFile, read_results
 from pbss_engine.io.run_record import RunRecord, read_run_record
 from pbss_engine.io.trajectories import TRAJECTORY_KEYS, trajectory_arrays
 from pbss_engine.metric import HELD_M, HELD_RAD, OUTCOME_RANK, MetricConfig, Outcome, explain
+from pbss_engine.metric.protocol import MetricColumn, columns_from_json
 
 OUTCOMES: tuple[str, ...] = tuple(o.value for o in Outcome)
 _RANK = np.array([OUTCOME_RANK[o] for o in Outcome], np.int64)  # by outcome code (the order of OUTCOMES)
@@ -267,7 +268,7 @@ def metric_from_query(base: MetricConfig, query: dict[str, str]) -> MetricConfig
     unknown = sorted(set(query) - set(METRIC_KEYS))
     if unknown:
         raise BadRequest(f"unknown parameter '{unknown[0]}': use {', '.join(METRIC_KEYS)}")
-    kw: dict[str, float] = {}
+    kw: dict[str, Any] = {}  # floats (MetricConfig also holds a non-float field, extra)
     for k, v in query.items():
         try:
             kw[k] = float(v)
@@ -320,6 +321,8 @@ class RunIndex:
     off_centring_mm: np.ndarray | None = field(default=None, repr=False)  # (c,) per candidate, NaN: not evaluated
     survived: np.ndarray | None = field(default=None, repr=False)  # (c,) int8: 1/0 survived `pbss eval`'s perturbations, -1 not tried
     file_labels: np.ndarray | None = field(default=None, repr=False)  # (c,) int8: a validated file's own label 1/0, -1 unknown
+    # per trial, the run's extra metrics (metric.extra), one column per field, as results.json has them
+    extra: list[MetricColumn] = field(default_factory=list, repr=False)
 
     @property
     def trial_count(self) -> int:
@@ -460,8 +463,24 @@ class RunIndex:
                     "file_label": _opt_bool(self.file_labels, c),
                     "agrees": None if self.file_labels[c] < 0 or cand_out[c] == "unstable"
                     else (cand_out[c] == "good") == bool(self.file_labels[c])}),
+                **self._extra_values(i),
             })
         return rows
+
+    def _extra_values(self, i: int) -> dict[str, Any]:
+        """Trial ``i``'s extra metrics as results.json nests them (``metrics``; nothing without any)."""
+        out: dict[str, dict[str, float | None]] = {}
+        for col in self.extra:
+            v = float(col.values[i])
+            out.setdefault(col.metric, {})[col.field.name] = v if np.isfinite(v) else None
+        return {"metrics": out} if out else {}
+
+    def extra_columns(self) -> list[dict[str, Any]]:
+        """The extra metrics as the page's generic columns: key ``<metric>.<field>``, unit,
+        description and per-trial values (null where not defined)."""
+        return [{"key": f"{c.metric}.{c.field.name}", "metric": c.metric, "field": c.field.name, "unit": c.field.unit,
+                 "description": c.field.description,
+                 "values": [float(v) if np.isfinite(v) else None for v in c.values]} for c in self.extra]
 
     def _reason_numbers(self, i: int) -> dict[str, Any]:
         if self.translation is None or self.rotation is None or self.contacts_end is None:
@@ -494,6 +513,7 @@ class RunIndex:
             "rotation": None if self.rotation is None else self.rotation.tolist(),
             "contacts_end": None if self.contacts_end is None else self.contacts_end.tolist(),
             "held": {"m": HELD_M, "rad": HELD_RAD},
+            "extra": self.extra_columns(),
             "candidates": {"id": self.ids, "mode": self.modes, "width": np.round(self.widths, 6).tolist(),
                            "saved_outcome": self.saved, "candidate_outcome": cand_out,
                            "off_centring_mm": opt(self.off_centring_mm, 4),
@@ -634,6 +654,7 @@ def index_run(folder: Path) -> RunIndex:
     saved: dict[str, str] = {}
     links: dict[str, dict[str, Any]] = {}
     cands: list[dict[str, Any]] = []
+    res: ResultsFile | None = None
     try:
         res = read_results(f / "results.json")
         cands = [{"id": c.id, "mode": c.mode, "width": c.width} for c in res.candidates]
@@ -687,6 +708,7 @@ def index_run(folder: Path) -> RunIndex:
     ids = [str(cands[c]["id"]) for c in used]
     off, surv = _per_grasp(f, ids)
     saved_ids = [saved.get(i, "") for i in ids]
+    extra = _extra_metrics(res, [(tid[i], int(a["gravity_id"][i])) for i in order])
     return RunIndex(
         folder=f, run=run, metric=cfg.metric, off_centring_mm=off, survived=surv,
         file_labels=_file_labels(f, run, ids, saved_ids),
@@ -699,7 +721,24 @@ def index_run(folder: Path) -> RunIndex:
         forces=forces, records=records, saved=saved_ids, eval_report=report,
         translation=None if moved is None else moved[0], rotation=None if moved is None else moved[1],
         contacts_end=None if moved is None else moved[2], confirmation={i: links[i] for i in ids if i in links},
+        extra=extra,
     )
+
+
+def _extra_metrics(res: ResultsFile | None, trials: Sequence[tuple[str, int]]) -> list[MetricColumn]:
+    """Per trial (candidate id, gravity id), the extra metrics results.json saved (its
+    ``extra_metrics`` says which, with units): no registry needed, so a run's metrics show in an
+    app that lacks the package that computed them."""
+    if res is None or not res.extra_metrics:
+        return []
+    per: dict[tuple[str, int], Any] = {}
+    try:
+        for c in res.candidates:
+            for g in c.row.get("per_gravity", []):
+                per[(c.id, int(g.get("gravity_id", -1)))] = g.get("metrics")
+        return columns_from_json(res.extra_metrics, [per.get(t) for t in trials])
+    except (TypeError, ValueError, AttributeError):
+        return []  # a hand-edited results.json: the table shows without them
 
 
 # -- one trial's replay --------------------------------------------------------------------------

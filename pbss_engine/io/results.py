@@ -20,6 +20,7 @@ from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.io.candidates import parse_mode
 from pbss_engine.metric import Explanation, MetricConfig, Outcome, Score
+from pbss_engine.metric.protocol import MetricSet, TrialMetrics
 from pbss_engine.sampling import GraspMode
 from pbss_engine.transforms import Pose
 
@@ -40,6 +41,7 @@ class CandidateResult:
     final_pose: Pose  # the worst direction's last recorded pose (the new grasp when discovered)
     unstable: tuple[str, ...] = ()  # per gravity direction, why its simulation went bad ("" if it did not)
     explanations: tuple[Explanation, ...] = ()  # per gravity direction, why it is not good (metric.explain)
+    metrics: tuple[TrialMetrics, ...] = ()  # per gravity direction, the extra metrics (metric.extra; () without)
 
     @property
     def outcome(self) -> Outcome:
@@ -75,6 +77,7 @@ class CandidateResult:
                     "outcome": s.outcome.value,
                     **({"unstable": why} if why else {}),
                     **({"reason": self.explanations[i].to_json()} if self.explanations else {}),
+                    **({"metrics": self.metrics[i]} if self.metrics else {}),
                 }
                 for i, (s, why) in enumerate(zip(self.scores, reasons, strict=True))
             ],
@@ -83,6 +86,8 @@ class CandidateResult:
             out["reason"] = self.explanations[self.worst].to_json()
         if self.outcome is Outcome.UNSTABLE:
             out["unstable"] = reasons[self.worst]
+        if self.metrics:  # the worst direction's, as the candidate's score is
+            out["metrics"] = self.metrics[self.worst]
         return out
 
     @property
@@ -131,10 +136,11 @@ def confirmation_counts(confirmed: dict[str, Confirmation]) -> dict[str, Any]:
 
 
 def write_results(path: Path, results: Sequence[CandidateResult], metric: MetricConfig,
-                  *, confirmed: dict[str, Confirmation] | None = None) -> None:
+                  *, confirmed: dict[str, Confirmation] | None = None, extra: MetricSet | None = None) -> None:
     """Write ``results.json`` atomically: every candidate's scores, outcome and reason; a discovered candidate links
     to its confirmation (``confirmation``: id, confirmed, why not, and the confirmation trial's own
-    result, whose ``confirms`` names the candidate)."""
+    result, whose ``confirms`` names the candidate). ``extra``: the extra metrics the results carry,
+    described under ``extra_metrics`` (their values are each candidate's ``metrics``)."""
     from pbss_engine.config import to_jsonable
 
     rows = []
@@ -148,6 +154,8 @@ def write_results(path: Path, results: Sequence[CandidateResult], metric: Metric
             }
         rows.append(row)
     data: dict[str, Any] = {"metric": to_jsonable(metric), "counts": count_outcomes(results)}
+    if extra is not None:
+        data["extra_metrics"] = extra.describe()
     if confirmed is not None:
         data["confirmation"] = confirmation_counts(confirmed)
     data["candidates"] = rows
@@ -207,6 +215,7 @@ class ResultsFile:
     counts: dict[str, int]
     confirmation: dict[str, Any] | None
     candidates: list[SavedResult]
+    extra_metrics: dict[str, Any] | None = None  # the extra metrics the rows carry (write_results' ``extra``)
 
     @property
     def outcomes(self) -> dict[str, str]:
@@ -226,6 +235,7 @@ def read_results(path: Path) -> ResultsFile:
             counts={str(k): int(v) for k, v in doc["counts"].items()},
             confirmation=dict(doc["confirmation"]) if isinstance(doc.get("confirmation"), dict) else None,
             candidates=[SavedResult.from_json(c, where=f"'{p}'") for c in doc["candidates"]],
+            extra_metrics=dict(doc["extra_metrics"]) if isinstance(doc.get("extra_metrics"), dict) else None,
         )
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise InputError(f"'{p}' is not a PBSS results file ({type(e).__name__}: {e})") from None
