@@ -93,7 +93,7 @@ def test_the_sampler_says_when_its_kernels_compile(monkeypatch: pytest.MonkeyPat
     cfg = SamplerConfig(num_samples=20)
     sample_candidates(mesh, hand, cfg, rng=np.random.default_rng(0))
     assert sampling.kernels_cached() is True  # compiled (or loaded) in this process now
-    monkeypatch.setattr(sampling, "kernels_cached", lambda: False)
+    monkeypatch.setattr(sampling.search, "kernels_cached", lambda: False)  # where the search looks it up
     rec = Recorder()
     a = sample_candidates(mesh, hand, cfg, rng=np.random.default_rng(0), reporter=rec)
     assert rec.events[0][0] == "note" and "compiling" in str(rec.events[0][1])
