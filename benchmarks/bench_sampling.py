@@ -1,14 +1,15 @@
 """Candidate sampler throughput on one core, EGAD objects, GPD's point density (3 mm voxels).
 
     python benchmarks/bench_sampling.py [--gripper franka_hand] [--objects A0 B2 D4 G2] [--repeats 3]
-                                        [--baseline 88e3df3 | --baseline none]
+                                        [--baseline b204110 | --baseline none]
 
 Prints, per object: cloud points, samples, viable candidates (outer/inner), seconds (best of
 --repeats), candidates per second, mean off-centring after centring and of GPD's middle placement
 [mm], the ratio to GPD's C++ candidate generator measured on this machine (~4,800/s, 3 mm voxels)
-and to the goal (20,000/s). With --baseline, the same table for ``pbss_engine/sampling.py`` as it was
-at that git revision (the first vectorised sampler by default), timed interleaved with the current
-one in the same run, the speed-up between them and whether their candidates are identical.
+and to the goal (20,000/s). With --baseline, the same table for the sampler as it was
+at that git revision (by default b204110, the sampler before issue 16's second performance round;
+88e3df3 is the first vectorised one), timed interleaved with the current one in the same run, the
+speed-up between them and whether their candidates are identical.
 
 Every sampler runs once on each object before it is timed (warm-up: numba compiles its kernels or
 loads them from its cache on first use), so the cand/s figures exclude start-up. The start-up is
@@ -50,23 +51,30 @@ GOAL_PER_S = 20000.0  # the issue's goal: 4x GPD
 
 
 def reference_module(rev: str) -> types.ModuleType:
-    """pbss_engine/sampling.py as it was at git revision `rev`, as a module of its own. Loaded from
-    a file (in the temp folder, named by the commit) so that numba can cache its kernels."""
+    """The sampler as it was at git revision `rev`, as a module of its own: ``pbss_engine/sampling.py``
+    (before the split) or the ``pbss_engine/sampling/`` package, whose imports of itself are
+    rewritten to the copy's name. Written to the temp folder, named by the commit, so that numba
+    can cache its kernels; the rest of pbss_engine (gripper, transforms, ...) is this checkout's."""
     sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", rev], check=True, capture_output=True,
                          text=True).stdout.strip()
-    src = subprocess.run(
-        ["git", "-C", str(ROOT), "show", f"{sha}:pbss_engine/sampling.py"],
-        check=True, capture_output=True, text=True,
-    ).stdout
-    path = Path(tempfile.gettempdir()) / "pbss_bench_reference" / f"sampling_at_{sha[:12]}.py"
-    if not path.is_file() or path.read_text() != src:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(src)
-    name = f"sampling_at_{rev}"
-    spec = importlib.util.spec_from_file_location(name, path)
+    name = f"sampling_at_{sha[:12]}"
+    listed = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "-r", "--name-only", sha, "pbss_engine/sampling"],
+                            check=True, capture_output=True, text=True).stdout.split()
+    files = {"__init__.py": "pbss_engine/sampling.py"} if not listed else {
+        f.removeprefix("pbss_engine/sampling/"): f for f in listed if f.endswith(".py")}
+    folder = Path(tempfile.gettempdir()) / "pbss_bench_reference" / name
+    folder.mkdir(parents=True, exist_ok=True)
+    for rel, path in files.items():
+        src = subprocess.run(["git", "-C", str(ROOT), "show", f"{sha}:{path}"], check=True,
+                             capture_output=True, text=True).stdout.replace("pbss_engine.sampling", name)
+        out = folder / rel
+        if not out.is_file() or out.read_text() != src:
+            out.write_text(src)
+    spec = importlib.util.spec_from_file_location(name, folder / "__init__.py",
+                                                  submodule_search_locations=[str(folder)])
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod  # dataclasses look their module up
+    sys.modules[name] = mod  # dataclasses and the package's own imports look it up
     spec.loader.exec_module(mod)
     return mod
 
@@ -128,7 +136,8 @@ def main() -> int:
     ap.add_argument("--objects", nargs="+", default=["A0", "B2", "D4", "G2"])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--grasp-mode", default="both", choices=["outer", "inner", "both"])
-    ap.add_argument("--baseline", default="88e3df3", help="git revision of the reference sampler, or 'none'")
+    ap.add_argument("--baseline", default="b204110",
+                    help="git revision of the reference sampler (default b204110: before issue 16's second round), or 'none'")
     args = ap.parse_args()
     logging.disable(logging.WARNING)
     if hasattr(os, "sched_setaffinity"):
