@@ -29,7 +29,7 @@ from pbss_engine.sampling.inner_kernels import (
     inner_gate,
     inner_has_gap,
 )
-from pbss_engine.sampling.jit import KERNELS, f32, grow, hand_coordinate, hand_x_row, lateral_bin
+from pbss_engine.sampling.jit import KERNELS, f32, grow, hand_axis_row, hand_coordinate, lateral_bin
 from pbss_engine.sampling.outer import _Bins, outer_slabs
 from pbss_engine.sampling.outer_kernels import (
     ChosenHands,
@@ -94,7 +94,7 @@ def all_kernels() -> set[str]:
 def test_every_kernel_has_a_reference_test() -> None:
     """A new kernel needs its test here: the list below names what this file covers."""
     covered = {
-        "hand_coordinate", "hand_x_row", "lateral_bin", "grow", "nearest_per_voxel", "normal_moments",
+        "hand_coordinate", "hand_axis_row", "lateral_bin", "grow", "nearest_per_voxel", "normal_moments",
         "slab_bin_maxima", "hand_bin_maxima", "free_depths", "pick_bins", "slab_pad_points",
         "hand_pad_points", "pad_contacts", "window_max", "_inner_kept", "inner_crop_points",
         "inner_has_gap", "inner_gate", "near_pairs_drop",
@@ -106,7 +106,7 @@ def test_every_kernel_has_a_reference_test() -> None:
 # jit: the primitives
 
 
-def test_hand_coordinate_and_x_row_equal_sgemm() -> None:
+def test_hand_coordinate_and_axis_row_equal_sgemm() -> None:
     rng = np.random.default_rng(1)
     h = random_hands(rng, g=6, n=300)
     h.q[:3, :4] = np.array([0.0, -0.0, 1e-30, 3e4], np.float32)  # zeros, tiny, large coordinates
@@ -114,10 +114,11 @@ def test_hand_coordinate_and_x_row_equal_sgemm() -> None:
     got = np.array([[[hand_coordinate(h.w, g, a, h.q, p) for p in range(h.q.shape[1])] for a in range(3)]
                     for g in range(6)], np.float32)
     np.testing.assert_array_equal(got, want)
-    xs = np.empty(h.q.shape[1], np.float32)
+    row = np.empty(h.q.shape[1], np.float32)
     for g in range(6):
-        hand_x_row(h.w, g, h.q, xs)
-        np.testing.assert_array_equal(xs, want[g, 0])
+        for a in range(3):
+            hand_axis_row(h.w, g, a, h.q, row)
+            np.testing.assert_array_equal(row, want[g, a])
 
 
 def test_lateral_bin_is_the_clamped_float32_floor() -> None:

@@ -74,12 +74,13 @@ def hand_coordinate(w, g, axis, q, p):
 
 
 @kernel
-def hand_x_row(w, g, q, xs):
-    """xs[p] = the hand x [m] of every point p in group g (:func:`hand_coordinate` with axis 0),
-    written as one loop the compiler vectorises. xs: (n,) float32, filled in place."""
-    w0, w1, w2, w3 = w[g, 0, 0], w[g, 0, 1], w[g, 0, 2], w[g, 0, 3]
+def hand_axis_row(w, g, axis, q, out):
+    """out[p] = one hand-frame coordinate [m] of every point p in group g (:func:`hand_coordinate`,
+    axis 0, 1, 2 = x, y, z), written as one loop the compiler vectorises. out: (n,) float32, filled
+    in place."""
+    w0, w1, w2, w3 = w[g, axis, 0], w[g, axis, 1], w[g, axis, 2], w[g, axis, 3]
     for p in range(q.shape[1]):
-        xs[p] = fma32(w3, q[3, p], fma32(w2, q[2, p], fma32(w1, q[1, p], w0 * q[0, p])))
+        out[p] = fma32(w3, q[3, p], fma32(w2, q[2, p], fma32(w1, q[1, p], w0 * q[0, p])))
 
 
 @kernel

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pbss_engine.sampling.config import F32, I64, Bools
-from pbss_engine.sampling.jit import grow, hand_coordinate, hand_x_row, kernel, lateral_bin
+from pbss_engine.sampling.jit import grow, hand_axis_row, kernel, lateral_bin
 
 
 class Slabs(NamedTuple):
@@ -98,6 +98,7 @@ def slab_bin_maxima(slabs, crop, grid):
     zq = np.full((k * s, nb), -np.inf, np.float32)
     fb, fe = np.empty(n, np.float32), np.empty(n, np.float32)  # one sample's finger-slab points
     qb, qe = np.empty(n, np.float32), np.empty(n, np.float32)  # ... and its palm-only points
+    zs, bins = np.empty(n, np.float32), np.empty(n, np.int64)  # one orientation's z and bins of them
     for si in range(s):
         nf = nq = 0
         for p in range(n):
@@ -108,18 +109,20 @@ def slab_bin_maxima(slabs, crop, grid):
             elif a <= palm_hx:
                 qb[nq], qe[nq] = loc[si, 1, p], loc[si, 2, p]
                 nq += 1
-        for o in range(k):  # one group's row at a time
+        for o in range(k):  # one group's row at a time: rotate (a loop that vectorises), then reduce
             cy, cz, dy, dz = rot[o, 0, 0], rot[o, 0, 1], rot[o, 1, 0], rot[o, 1, 1]
             row_f, row_q = zf[o * s + si], zq[o * s + si]
             for i in range(nf):
-                z = dy * fb[i] + dz * fe[i]
-                bi = lateral_bin(cy * fb[i] + cz * fe[i], y0, inv_bin, top)
-                row_f[bi] = max(row_f[bi], z)
+                zs[i] = dy * fb[i] + dz * fe[i]
+                bins[i] = lateral_bin(cy * fb[i] + cz * fe[i], y0, inv_bin, top)
+            for i in range(nf):
+                row_f[bins[i]] = max(row_f[bins[i]], zs[i])
             for i in range(nq):
-                z = dy * qb[i] + dz * qe[i]
-                if z >= z_palm:
-                    bi = lateral_bin(cy * qb[i] + cz * qe[i], y0, inv_bin, top)
-                    row_q[bi] = max(row_q[bi], z)
+                zs[i] = dy * qb[i] + dz * qe[i]
+                bins[i] = lateral_bin(cy * qb[i] + cz * qe[i], y0, inv_bin, top)
+            for i in range(nq):
+                if zs[i] >= z_palm:
+                    row_q[bins[i]] = max(row_q[bins[i]], zs[i])
     return zf, np.maximum(zf, zq)
 
 
@@ -134,22 +137,20 @@ def hand_bin_maxima(hands, crop, grid):
     top = np.float32(nb - 1)
     zf = np.full((groups, nb), -np.inf, np.float32)
     zq = np.full((groups, nb), -np.inf, np.float32)
-    xs = np.empty(n, np.float32)
+    xs, ys, zs = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
     for g in range(groups):
-        hand_x_row(w, g, q, xs)
+        for axis, row in ((0, xs), (1, ys), (2, zs)):  # every point transformed: loops that vectorise
+            hand_axis_row(w, g, axis, q, row)
         row_f, row_q = zf[g], zq[g]
         for p in range(n):
-            a = abs(xs[p])
+            a, z = abs(xs[p]), zs[p]
             if a <= half_x:
-                z = hand_coordinate(w, g, 2, q, p)
                 if z >= z_fin:
-                    bi = lateral_bin(hand_coordinate(w, g, 1, q, p), y0, inv_bin, top)
+                    bi = lateral_bin(ys[p], y0, inv_bin, top)
                     row_f[bi] = max(row_f[bi], z)
-            elif a <= palm_hx:
-                z = hand_coordinate(w, g, 2, q, p)
-                if z >= z_palm:
-                    bi = lateral_bin(hand_coordinate(w, g, 1, q, p), y0, inv_bin, top)
-                    row_q[bi] = max(row_q[bi], z)
+            elif a <= palm_hx and z >= z_palm:
+                bi = lateral_bin(ys[p], y0, inv_bin, top)
+                row_q[bi] = max(row_q[bi], z)
     return zf, np.maximum(zf, zq)
 
 
@@ -303,7 +304,7 @@ def hand_pad_points(hands, crop, pads, grid):
     cap = 16 * max(n, 1)
     bj, by = np.empty(cap, np.int64), np.empty(cap, np.float32)
     bz, bp = np.empty(cap, np.float32), np.empty(cap, np.int64)
-    xs = np.empty(n, np.float32)
+    xs, ys, zs = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
     m = 0
     for g in range(groups):
         r = sel[g]
@@ -311,15 +312,14 @@ def hand_pad_points(hands, crop, pads, grid):
             continue
         if m + n > bj.shape[0]:
             bj, by, bz, bp = grow(bj), grow(by), grow(bz), grow(bp)
-        hand_x_row(w, g, q, xs)
+        for axis, row in ((0, xs), (1, ys), (2, zs)):
+            hand_axis_row(w, g, axis, q, row)
         c, d, pick_g = c32[r], d32[r], pick[g]
         for p in range(n):
-            if not abs(xs[p]) <= half_x:
+            z = zs[p]
+            if not (abs(xs[p]) <= half_x and z >= z_fin and z + d >= tip and z <= z_top):  # the cheap tests first
                 continue
-            z = hand_coordinate(w, g, 2, q, p)
-            if not (z >= z_fin and z + d >= tip and z <= z_top):  # the cheap tests first
-                continue
-            y = hand_coordinate(w, g, 1, q, p)
+            y = ys[p]
             yr = y - c
             if pick_g[lateral_bin(y, y0, inv_bin, top)] and abs(yr) < half:
                 bj[m], by[m], bz[m], bp[m] = r, yr, z, p
@@ -354,36 +354,46 @@ def pad_contacts(points, normals, closing, counted, rule):
     good = np.empty(n, np.bool_)
     for r in range(n):
         good[r] = (counted[r] or num[r] >= min_points) and np.isfinite(lo[r])
+    # both sides in one pass (side 0: +Y, the first contacts at hi; side 1: −Y at lo): per side and
+    # row the first contacts, those facing the pad, the sum of their normals and of the contacts' z
+    cnt, nfac = np.zeros((2, n), np.int64), np.zeros((2, n), np.int64)
+    mean, zs = np.zeros((2, n, 3)), np.zeros((2, n))
+    for i in range(j.shape[0]):
+        z = zz[i]
+        if not (z >= tip and z <= palm):
+            continue
+        r, y = j[i], yy[i]
+        at_hi, at_lo = abs(y - hi[r]) <= tol, abs(y - lo[r]) <= tol
+        if not (at_hi or at_lo):
+            continue
+        k = pt[i]
+        n0, n1, n2 = np.float64(normals[k, 0]), np.float64(normals[k, 1]), np.float64(normals[k, 2])
+        dot = n0 * closing[r, 0] + n1 * closing[r, 1] + n2 * closing[r, 2]
+        for sd in range(2):
+            if at_hi if sd == 0 else at_lo:
+                cnt[sd, r] += 1
+                zs[sd, r] += z
+                if (dot if sd == 0 else -dot) >= cos_c:
+                    nfac[sd, r] += 1
+                    mean[sd, r, 0] += n0
+                    mean[sd, r, 1] += n1
+                    mean[sd, r, 2] += n2
     axis = np.zeros((n, 3))
     zsum, zcnt = np.zeros(n), np.zeros(n)
-    for side in (1.0, -1.0):
-        edge = hi if side > 0.0 else lo
-        cnt, nfac = np.zeros(n, np.int64), np.zeros(n, np.int64)
-        mean, zs = np.zeros((n, 3)), np.zeros(n)
-        for i in range(j.shape[0]):
-            r = j[i]
-            if not (zz[i] >= tip and zz[i] <= palm and abs(yy[i] - edge[r]) <= tol):
-                continue
-            cnt[r] += 1
-            zs[r] += zz[i]
-            k = pt[i]
-            n0, n1, n2 = np.float64(normals[k, 0]), np.float64(normals[k, 1]), np.float64(normals[k, 2])
-            if side * (n0 * closing[r, 0] + n1 * closing[r, 1] + n2 * closing[r, 2]) >= cos_c:
-                nfac[r] += 1
-                mean[r, 0] += n0
-                mean[r, 1] += n1
-                mean[r, 2] += n2
+    for sd in range(2):
+        side = 1.0 if sd == 0 else -1.0
         for r in range(n):
-            m0, m1, m2 = mean[r, 0], mean[r, 1], mean[r, 2]
+            m0, m1, m2 = mean[sd, r, 0], mean[sd, r, 1], mean[sd, r, 2]
             f = side / max(np.sqrt(m0 * m0 + m1 * m1 + m2 * m2), 1e-12)
             m0, m1, m2 = m0 * f, m1 * f, m2 * f
-            good[r] = (good[r] and 2 * nfac[r] >= cnt[r]
+            c = cnt[sd, r]
+            good[r] = (good[r] and 2 * nfac[sd, r] >= c
                        and m0 * closing[r, 0] + m1 * closing[r, 1] + m2 * closing[r, 2] >= cos_a)
             axis[r, 0] += m0  # the antipodal axis: mean contact normal on +Y minus that on −Y
             axis[r, 1] += m1
             axis[r, 2] += m2
-            zsum[r] += zs[r] / max(cnt[r], 1)
-            zcnt[r] += 1.0 if cnt[r] > 0 else 0.0
+            zsum[r] += zs[sd, r] / max(c, 1)
+            zcnt[r] += 1.0 if c > 0 else 0.0
     for r in range(n):
         zsum[r] /= max(zcnt[r], 1.0)
     return lo, hi, good, axis, zsum
