@@ -161,23 +161,27 @@ def main() -> int:
             f"{'off mm':>8}{'GPD off':>9}{'vs GPD':>9}{'vs goal':>8}")
     tot_n = dict.fromkeys(impls, 0)
     tot_t = dict.fromkeys(impls, 0.0)
+    tot_cpu = dict.fromkeys(impls, 0.0)
     lines: dict[str, list[str]] = {k: [] for k in impls}
     same: list[str] = []
     for name in args.objects:
         obj = load_mesh(EGAD / f"{name}.obj", fit_opening=hand.max_opening)
         best = dict.fromkeys(impls, float("inf"))
+        best_cpu = dict.fromkeys(impls, float("inf"))
         res: dict[str, Any] = {}
         for k, m in impls.items():  # warm-up, untimed: kernels compiled or loaded from the cache
             m.search_candidates(obj.mesh, hand, cfgs[k])
         for _ in range(args.repeats):  # interleaved, so both see the same machine load
             for k, m in impls.items():
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 res[k] = m.search_candidates(obj.mesh, hand, cfgs[k])
                 best[k] = min(best[k], time.perf_counter() - t0)
+                best_cpu[k] = min(best_cpu[k], time.process_time() - c0)
         same.extend(f"{name}: {same_candidates(res['current'], res[k])}" for k in impls if k != "current")
         for k in impls:
             tot_n[k] += len(res[k].candidates)
             tot_t[k] += best[k]
+            tot_cpu[k] += best_cpu[k]
             lines[k].append(row(name, res[k], best[k]))
     for k in impls:
         print(f"\n{k}" + (" (reference)" if k != "current" else ""))
@@ -192,6 +196,8 @@ def main() -> int:
         if k != "current":
             rc, rr = tot_n["current"] / tot_t["current"], tot_n[k] / tot_t[k]
             print(f"\ncurrent vs {k}: {rc / rr:.2f}x candidates/s, {tot_t[k] / tot_t['current']:.2f}x less time, "
+                  f"{tot_cpu[k] / tot_cpu['current']:.2f}x less CPU time ({tot_cpu['current']:.3f} vs "
+                  f"{tot_cpu[k]:.3f} s, best per object: the ratio to trust on a loaded machine), "
                   f"{tot_n['current']} vs {tot_n[k]} candidates")
             print("candidates, current vs reference: " + "; ".join(same))
     print("\ntimes above: warm (each sampler ran once per object before timing)")

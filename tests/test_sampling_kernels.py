@@ -376,6 +376,7 @@ def test_hand_pad_points_equals_numpy() -> None:
 def pad_contacts_reference(pts: ContactPoints, normals: np.ndarray, closing: np.ndarray,
                            counted: np.ndarray, rule: ContactRule) -> tuple[np.ndarray, ...]:
     """Row by row, with masks; the normals summed one by one in the points' order (as the kernel)."""
+    pts = pts._replace(y=pts.y.astype(float), z=pts.z.astype(float) + pts.depth[pts.row])
     n = len(counted)
     lo, hi, good = np.full(n, np.inf), np.full(n, -np.inf), np.zeros(n, bool)
     axis, zmean = np.zeros((n, 3)), np.zeros(n)
@@ -412,12 +413,13 @@ def test_pad_contacts_equals_a_row_by_row_reference() -> None:
     n, m = 40, 3000
     row = np.sort(rng.integers(1, n, m))  # row 0 holds no point
     y = np.round(rng.uniform(-0.03, 0.03, m), 3)  # on a mm grid: ties at the extremes
-    z = rng.uniform(0.0, 0.1, m)
+    z = rng.uniform(-0.03, 0.07, m)
     normals = rng.normal(size=(500, 3)).astype(np.float32)
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     normals[:20] = 0.0  # zero normals: the 1e-12 guard
     closing = np.linalg.qr(rng.normal(size=(n, 3, 3)))[0][:, 0]
-    pts = ContactPoints(row, y, z, rng.integers(0, 500, m))
+    depth = rng.uniform(0.0, 0.04, n)
+    pts = ContactPoints(row, y.astype(np.float32), z.astype(np.float32), rng.integers(0, 500, m), depth)
     counted = rng.random(n) < 0.3
     for rule in (ContactRule(0.02, 0.09, 6, 0.001, 0.0, -0.5), ContactRule(0.02, 0.09, 60, 0.004, -1.0, -1.0)):
         got = pad_contacts(pts, normals, closing, counted, rule)

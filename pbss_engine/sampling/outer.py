@@ -117,7 +117,7 @@ class _PadSide:
     """What the contact tests of the chosen hands look at: the picked points between the pads, in
     the hand frame at the sample origin, and the rows' closing axes (object frame)."""
 
-    points: ContactPoints  # z at depth 0; :meth:`at` moves them to a depth
+    points: ContactPoints  # its depth is replaced by the one :meth:`contacts` is asked for
     closing: F64  # (rows, 3) each row's hand Y, object frame
     normals: F32  # (n, 3) the cloud's normals, object frame
     counted: Bools  # rows known to hold min_points between the pads at any depth
@@ -125,8 +125,7 @@ class _PadSide:
 
     def contacts(self, depth: F64) -> tuple[F64, F64, Bools, F64, F64]:
         """:func:`pad_contacts` with every row's origin at `depth` [m]: lo, hi, good, axis, mean z."""
-        p = self.points
-        at = ContactPoints(p.row, p.y, p.z + depth[p.row], p.point)
+        at = self.points._replace(depth=depth)
         lo, hi, good, axis, zc = pad_contacts(at, self.normals, self.closing, self.counted, self.rule)
         return lo, hi, good, axis, zc
 
@@ -193,7 +192,7 @@ def _pad_points(points: Hands | Slabs, occ: _Occupancy, chosen: _Chosen, *, geo:
         row, y, z, pt = slab_pad_points(points, crop, pads, occ.bins.grid())
     else:
         row, y, z, pt = hand_pad_points(points, crop, pads, occ.bins.grid())
-    return ContactPoints(row, y.astype(float), z.astype(float), pt), counted
+    return ContactPoints(row, y, z, pt, chosen.depth), counted
 
 
 def search_outer(points: Hands | Slabs, axes: F64, normals: F32, geo: ModeGeometry, cfg: SamplerConfig) -> Found:

@@ -63,12 +63,14 @@ class PickRule(NamedTuple):
 
 
 class ContactPoints(NamedTuple):
-    """Points between the pads, sorted by row (:func:`pad_contacts`)."""
+    """Points between the pads, sorted by row, as :func:`slab_pad_points` picks them, and the
+    depth at which :func:`pad_contacts` places each row's hand."""
 
     row: I64  # (m,) viable row of each point
-    y: np.ndarray  # (m,) float64 hand y relative to the row's centre [m]
-    z: np.ndarray  # (m,) float64 hand z at the row's depth (origin at the hand's origin) [m]
+    y: F32  # (m,) hand y relative to the row's centre [m]
+    z: F32  # (m,) hand z with the origin at the sample [m]
     point: I64  # (m,) index into the cloud
+    depth: np.ndarray  # (rows,) float64 origin depth of each row [m]: z at the hand = z + depth
 
 
 class ContactRule(NamedTuple):
@@ -328,18 +330,22 @@ def hand_pad_points(hands, crop, pads, grid):
 
 
 @kernel
-def pad_contacts(points, normals, closing, counted, rule):
+def pad_contacts(points, normals, closing, counted, rule):  # noqa: PLR0912, PLR0915 (three passes, one kernel)
     """What the pads meet, per viable row: of the points between the palm and the fingertips
     (rule.tip ≤ z ≤ rule.palm), the extremes lo, hi along Y [m]; on each side the first contacts
     (within rule.tol of the extreme) must mostly (≥ half) have normals within rule.cos_cone of ±Y
     and their mean normal within rule.cos_antipodal; the row needs rule.min_points points unless
-    `counted`. Sums run in the points' order.
+    `counted`. Sums run in the points' order, in float64 (y, and z plus the row's depth).
 
     points: :class:`ContactPoints`; normals: (n, 3) float32 the cloud's, object frame; closing:
     (rows, 3) float64 each row's hand Y in the object frame; counted: (rows,) bool.
     Returns lo, hi (rows,) [m], good (rows,), axis (rows, 3) the antipodal axis (mean contact
     normal on +Y minus that on −Y, object frame, not normalised) and the contacts' mean z [m]."""
-    j, yy, zz, pt = points.row, points.y, points.z, points.point
+    j, pt = points.row, points.point
+    yy, zz = np.empty(j.shape[0]), np.empty(j.shape[0])
+    for i in range(j.shape[0]):
+        yy[i] = np.float64(points.y[i])
+        zz[i] = np.float64(points.z[i]) + points.depth[j[i]]
     tip, palm, min_points, tol = rule.tip, rule.palm, rule.min_points, rule.tol
     cos_a, cos_c = rule.cos_antipodal, rule.cos_cone
     n = counted.shape[0]
