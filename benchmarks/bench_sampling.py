@@ -138,6 +138,8 @@ def main() -> int:
     ap.add_argument("--grasp-mode", default="both", choices=["outer", "inner", "both"])
     ap.add_argument("--baseline", default="b204110",
                     help="git revision of the reference sampler (default b204110: before issue 16's second round), or 'none'")
+    ap.add_argument("--no-cold-start", action="store_true",
+                    help="skip the two fresh-process start-up measurements (one compiles every kernel, ~10 s)")
     args = ap.parse_args()
     logging.disable(logging.WARNING)
     if hasattr(os, "sched_setaffinity"):
@@ -199,8 +201,12 @@ def main() -> int:
                   f"{tot_cpu[k] / tot_cpu['current']:.2f}x less CPU time ({tot_cpu['current']:.3f} vs "
                   f"{tot_cpu[k]:.3f} s, best per object: the ratio to trust on a loaded machine), "
                   f"{tot_n['current']} vs {tot_n[k]} candidates")
+            print(f"candidates per CPU second: current {tot_n['current'] / tot_cpu['current']:.0f}, "
+                  f"{k} {tot_n[k] / tot_cpu[k]:.0f} (goal {GOAL_PER_S:.0f})")
             print("candidates, current vs reference: " + "; ".join(same))
     print("\ntimes above: warm (each sampler ran once per object before timing)")
+    if args.no_cold_start:
+        return 0
     first = EGAD / f"{args.objects[0]}.obj"
     for empty, what in ((False, "kernel cache as it is"), (True, "empty kernel cache, compiling")):
         setup, call1, call2 = cold_start(first, args.gripper, args.grasp_mode, empty_cache=empty)
