@@ -1,14 +1,15 @@
 """Candidate sampler throughput on one core, EGAD objects, GPD's point density (3 mm voxels).
 
     python benchmarks/bench_sampling.py [--gripper franka_hand] [--objects A0 B2 D4 G2] [--repeats 3]
-                                        [--baseline 88e3df3 | --baseline none]
+                                        [--baseline b204110 | --baseline none]
 
 Prints, per object: cloud points, samples, viable candidates (outer/inner), seconds (best of
 --repeats), candidates per second, mean off-centring after centring and of GPD's middle placement
 [mm], the ratio to GPD's C++ candidate generator measured on this machine (~4,800/s, 3 mm voxels)
-and to the goal (20,000/s). With --baseline, the same table for ``pbss_engine/sampling.py`` as it was
-at that git revision (the first vectorised sampler by default), timed interleaved with the current
-one in the same run, the speed-up between them and whether their candidates are identical.
+and to the goal (20,000/s). With --baseline, the same table for the sampler as it was
+at that git revision (by default b204110, the sampler before issue 16's second performance round;
+88e3df3 is the first vectorised one), timed interleaved with the current one in the same run, the
+speed-up between them and whether their candidates are identical.
 
 Every sampler runs once on each object before it is timed (warm-up: numba compiles its kernels or
 loads them from its cache on first use), so the cand/s figures exclude start-up. The start-up is
@@ -50,23 +51,30 @@ GOAL_PER_S = 20000.0  # the issue's goal: 4x GPD
 
 
 def reference_module(rev: str) -> types.ModuleType:
-    """pbss_engine/sampling.py as it was at git revision `rev`, as a module of its own. Loaded from
-    a file (in the temp folder, named by the commit) so that numba can cache its kernels."""
+    """The sampler as it was at git revision `rev`, as a module of its own: ``pbss_engine/sampling.py``
+    (before the split) or the ``pbss_engine/sampling/`` package, whose imports of itself are
+    rewritten to the copy's name. Written to the temp folder, named by the commit, so that numba
+    can cache its kernels; the rest of pbss_engine (gripper, transforms, ...) is this checkout's."""
     sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", rev], check=True, capture_output=True,
                          text=True).stdout.strip()
-    src = subprocess.run(
-        ["git", "-C", str(ROOT), "show", f"{sha}:pbss_engine/sampling.py"],
-        check=True, capture_output=True, text=True,
-    ).stdout
-    path = Path(tempfile.gettempdir()) / "pbss_bench_reference" / f"sampling_at_{sha[:12]}.py"
-    if not path.is_file() or path.read_text() != src:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(src)
-    name = f"sampling_at_{rev}"
-    spec = importlib.util.spec_from_file_location(name, path)
+    name = f"sampling_at_{sha[:12]}"
+    listed = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "-r", "--name-only", sha, "pbss_engine/sampling"],
+                            check=True, capture_output=True, text=True).stdout.split()
+    files = {"__init__.py": "pbss_engine/sampling.py"} if not listed else {
+        f.removeprefix("pbss_engine/sampling/"): f for f in listed if f.endswith(".py")}
+    folder = Path(tempfile.gettempdir()) / "pbss_bench_reference" / name
+    folder.mkdir(parents=True, exist_ok=True)
+    for rel, path in files.items():
+        src = subprocess.run(["git", "-C", str(ROOT), "show", f"{sha}:{path}"], check=True,
+                             capture_output=True, text=True).stdout.replace("pbss_engine.sampling", name)
+        out = folder / rel
+        if not out.is_file() or out.read_text() != src:
+            out.write_text(src)
+    spec = importlib.util.spec_from_file_location(name, folder / "__init__.py",
+                                                  submodule_search_locations=[str(folder)])
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod  # dataclasses look their module up
+    sys.modules[name] = mod  # dataclasses and the package's own imports look it up
     spec.loader.exec_module(mod)
     return mod
 
@@ -128,7 +136,10 @@ def main() -> int:
     ap.add_argument("--objects", nargs="+", default=["A0", "B2", "D4", "G2"])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--grasp-mode", default="both", choices=["outer", "inner", "both"])
-    ap.add_argument("--baseline", default="88e3df3", help="git revision of the reference sampler, or 'none'")
+    ap.add_argument("--baseline", default="b204110",
+                    help="git revision of the reference sampler (default b204110: before issue 16's second round), or 'none'")
+    ap.add_argument("--no-cold-start", action="store_true",
+                    help="skip the two fresh-process start-up measurements (one compiles every kernel, ~10 s)")
     args = ap.parse_args()
     logging.disable(logging.WARNING)
     if hasattr(os, "sched_setaffinity"):
@@ -152,23 +163,27 @@ def main() -> int:
             f"{'off mm':>8}{'GPD off':>9}{'vs GPD':>9}{'vs goal':>8}")
     tot_n = dict.fromkeys(impls, 0)
     tot_t = dict.fromkeys(impls, 0.0)
+    tot_cpu = dict.fromkeys(impls, 0.0)
     lines: dict[str, list[str]] = {k: [] for k in impls}
     same: list[str] = []
     for name in args.objects:
         obj = load_mesh(EGAD / f"{name}.obj", fit_opening=hand.max_opening)
         best = dict.fromkeys(impls, float("inf"))
+        best_cpu = dict.fromkeys(impls, float("inf"))
         res: dict[str, Any] = {}
         for k, m in impls.items():  # warm-up, untimed: kernels compiled or loaded from the cache
             m.search_candidates(obj.mesh, hand, cfgs[k])
         for _ in range(args.repeats):  # interleaved, so both see the same machine load
             for k, m in impls.items():
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 res[k] = m.search_candidates(obj.mesh, hand, cfgs[k])
                 best[k] = min(best[k], time.perf_counter() - t0)
+                best_cpu[k] = min(best_cpu[k], time.process_time() - c0)
         same.extend(f"{name}: {same_candidates(res['current'], res[k])}" for k in impls if k != "current")
         for k in impls:
             tot_n[k] += len(res[k].candidates)
             tot_t[k] += best[k]
+            tot_cpu[k] += best_cpu[k]
             lines[k].append(row(name, res[k], best[k]))
     for k in impls:
         print(f"\n{k}" + (" (reference)" if k != "current" else ""))
@@ -183,9 +198,15 @@ def main() -> int:
         if k != "current":
             rc, rr = tot_n["current"] / tot_t["current"], tot_n[k] / tot_t[k]
             print(f"\ncurrent vs {k}: {rc / rr:.2f}x candidates/s, {tot_t[k] / tot_t['current']:.2f}x less time, "
+                  f"{tot_cpu[k] / tot_cpu['current']:.2f}x less CPU time ({tot_cpu['current']:.3f} vs "
+                  f"{tot_cpu[k]:.3f} s, best per object: the ratio to trust on a loaded machine), "
                   f"{tot_n['current']} vs {tot_n[k]} candidates")
+            print(f"candidates per CPU second: current {tot_n['current'] / tot_cpu['current']:.0f}, "
+                  f"{k} {tot_n[k] / tot_cpu[k]:.0f} (goal {GOAL_PER_S:.0f})")
             print("candidates, current vs reference: " + "; ".join(same))
     print("\ntimes above: warm (each sampler ran once per object before timing)")
+    if args.no_cold_start:
+        return 0
     first = EGAD / f"{args.objects[0]}.obj"
     for empty, what in ((False, "kernel cache as it is"), (True, "empty kernel cache, compiling")):
         setup, call1, call2 = cold_start(first, args.gripper, args.grasp_mode, empty_cache=empty)
