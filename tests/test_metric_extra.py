@@ -229,7 +229,7 @@ def test_extra_metrics_add_to_results_json_and_change_nothing_else(runs: dict[st
     assert doc["extra_metrics"]["end_height"]["fields"]["z_mm"] == {
         "unit": "mm", "description": "z of the object's origin in g_ref at the last record"}
     assert list(doc["extra_metrics"]) == ["end_height", "hold_slip"]
-    from pbss_engine.store import load_trajectories
+    from pbss_engine.io.trajectories import load_trajectories
 
     trajs = {(t.candidate_id, t.gravity_id): t for t in load_trajectories(extra / "trajectories.npz")}
     for c in doc["candidates"]:
