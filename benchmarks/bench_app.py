@@ -43,7 +43,8 @@ def make_run(base: Path, trials: int, seed: int = 0) -> Path:
 
     from pbss_engine.config import load_config
     from pbss_engine.metric import MetricConfig
-    from pbss_engine.pipeline import run_pipeline, score_candidates, write_results
+    from pbss_engine.orchestration.stages import run_pipeline
+    from pbss_engine.pipeline import score_candidates, write_results
     from pbss_engine.sampling import load_candidates, save_candidates
     from pbss_engine.store import load_trajectories, save_trajectories
 

@@ -27,8 +27,8 @@ from pathlib import Path
 
 from pbss_engine.batch import ObjectState, collect_objects, run_batch
 from pbss_engine.config import load_config
-from pbss_engine.executors import make_executor
 from pbss_engine.mesh import DecompositionConfig
+from pbss_engine.orchestration.executors import make_executor
 
 # the decomposition default before issue 16 (benchmarks/bench_coacd.py's "today")
 PREVIOUS = DecompositionConfig(threshold=0.05, max_convex_hull=150, preprocess_mode="auto", resolution=50,

@@ -23,7 +23,9 @@ from mujoco import rollout
 
 from pbss_engine.config import load_config
 from pbss_engine.gripper import load_gripper
-from pbss_engine.pipeline import prepare_object, run_pipeline, simulate
+from pbss_engine.orchestration.executors import SimScene, make_executor
+from pbss_engine.orchestration.stages import run_pipeline, unit_size
+from pbss_engine.pipeline import prepare_object
 from pbss_engine.sampling import sample_candidates
 from pbss_engine.scene import prepare_scene
 from pbss_engine.trial import CONTROL_SPEC, TrialRunner
@@ -105,10 +107,15 @@ def main() -> int:
     t_batch, steps_batch = batch_stepping(runner, cands, args.workers)
     rows.append(("mujoco.batch.Batch, a step() call per step (full length)", t_batch, len(cands), steps_batch))
     for backend in ("threads", "processes"):
-        t0 = time.perf_counter()
-        trajs = simulate(scene, cands, cfg.trial, workers=args.workers, backend=backend)
+        t0 = time.perf_counter()  # a run's units through its executor (process start-up included)
+        executor = make_executor(backend, workers=args.workers)
+        step = unit_size(cfg)
+        futures = [executor.submit_chunk(SimScene(scene.xml_path, cfg.trial), cands[i : i + step])
+                   for i in range(0, len(cands), step)]
+        trajs = [t for f in futures for t in f.result()[0]]
+        executor.close()
         el = time.perf_counter() - t0
-        rows.append((f"PBSS runner, {backend} backend", el, len(trajs), sum(t.steps for t in trajs)))
+        rows.append((f"PBSS runner, {backend} executor", el, len(trajs), sum(t.steps for t in trajs)))
     t1 = time.perf_counter()
     ref = TrialRunner(scene, cfg.trial, nthread=1).run(cands)
     rows.append(("PBSS runner, hst (1 thread)", time.perf_counter() - t1, len(ref), sum(t.steps for t in ref)))

@@ -33,7 +33,8 @@ from pbss_engine.eval_report import write_report
 from pbss_engine.eval_similarity import parse_shape, shape_mesh
 from pbss_engine.evaluate import ObjectEval, evaluate_run, report_dict
 from pbss_engine.gripper import load_gripper
-from pbss_engine.pipeline import prepare_object, run_pipeline, versions
+from pbss_engine.orchestration.stages import run_pipeline
+from pbss_engine.pipeline import prepare_object, versions
 from pbss_engine.scene import prepare_scene
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "egad_eval"

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -27,6 +27,7 @@ import numpy.typing as npt
 
 from pbss_engine.errors import ConfigError, InputError
 from pbss_engine.metric import MetricConfig
+from pbss_engine.orchestration.stages import run_pipeline
 from pbss_engine.pipeline import (
     CandidateResult,
     LoadedRun,
@@ -34,8 +35,8 @@ from pbss_engine.pipeline import (
     grasp_set,
     load_run,
     rescore_run,
-    run_pipeline,
 )
+from pbss_engine.progress import Progress, ProgressReporter
 from pbss_engine.transforms import Pose, mat_to_quat
 
 __all__ = ["Dataset", "Grasps", "Run", "open_dataset", "open_run", "run"]
@@ -43,7 +44,6 @@ __all__ = ["Dataset", "Grasps", "Run", "open_dataset", "open_run", "run"]
 FloatArray = npt.NDArray[np.float64]
 StrArray = npt.NDArray[np.str_]
 Frame = Literal["gripper_in_object", "object_in_gripper"]
-Progress = Callable[[int, int, dict[str, int], float], None]
 
 # keyword options of run() named as the command line's flags, and the config key each sets
 OPTION_ALIASES = {
@@ -252,7 +252,8 @@ def run(
     config: a JSON config file; ``options`` override it.
     cache: the CoACD and scene cache (default ``$PBSS_CACHE`` or ``~/.cache/pbss``).
     force: overwrite a finished run, or one with another config, in ``out``.
-    progress: called as ``progress(done, total, counts, elapsed_s)`` after every simulated batch.
+    progress: called as ``progress(done, total, counts, elapsed_s)`` after every simulated unit
+        (:class:`pbss_engine.progress.ProgressReporter`: the run's reporter).
     options: any key of the JSON config (docs/formats.md, config.json): top-level ones as they are (``scale``
         [file units → m], ``seed``, ``max_candidates``, ``bodies``, ``workers``, ...), a section as a
         dict (``sampler={"num_samples": 100}``, ``metric={"pos_th": 5e-4}``), and the command line's
@@ -273,7 +274,8 @@ def run(
     if cfg.mode == "interactive":
         raise ConfigError("mode 'interactive' needs the browser inspector: use `pbss run --mode interactive`")
     summary = run_pipeline(cfg, out=Path(out) if out is not None else None,
-                           cache_dir=Path(cache) if cache is not None else None, progress=progress, force=force)
+                           cache_dir=Path(cache) if cache is not None else None, force=force,
+                           reporter=None if progress is None else ProgressReporter(progress))
     return open_run(summary.out)
 
 

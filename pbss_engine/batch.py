@@ -19,26 +19,29 @@ import hashlib
 import json
 import logging
 import time
-from collections import deque
-from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, wait
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from pbss_engine import __version__
 from pbss_engine.config import ExecutorName, RunConfig
-from pbss_engine.errors import InputError, PbssError
-from pbss_engine.executors import Executor, describe, unwrap
+from pbss_engine.errors import InputError
 from pbss_engine.export import read_grasps_h5, table_rows, write_table
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.mesh import MESH_SUFFIXES
-from pbss_engine.pipeline import Prepared, RunFolder, config_digest, finished_digest
+from pbss_engine.orchestration.executors import Executor
+from pbss_engine.orchestration.stages import ObjectRun, drive
+from pbss_engine.pipeline import config_digest, finished_digest
+from pbss_engine.progress import Reporter, task
 from pbss_engine.trial import Trajectory
 
 log = logging.getLogger("pbss.batch")
 
 INDEX = "dataset.json"
+# dataset.json has recorded the threads executor (the default) as "local" since before it was named
+# so: kept, so that a dataset's files do not change with the name
+RECORDED_EXECUTOR = {"threads": "local"}
 
 
 @dataclass(frozen=True)
@@ -127,29 +130,10 @@ class BatchSummary:
         return [o for o in self.objects if o.status is ObjectState.FAILED]
 
 
-@dataclass(frozen=True)
-class BatchProgress:
-    objects_done: int
-    objects_total: int
-    trials: int
-    trials_per_s: float
-    eta_s: float  # nan until an object finished
-    failures: dict[str, str]
-
-
-@dataclass
-class _Job:
-    item: BatchItem
-    cfg: RunConfig
-    folder: RunFolder | None = None
-    prep: Prepared | None = None
-    trajectories: list[Trajectory] = field(default_factory=list)
-    outstanding: int = 0
-    resumed: int = 0
-    sim_s: float = 0.0
-    t_start: float = 0.0
-    attempts: int = 0
-    failed: bool = False
+def progress_info(trials: int, seconds: float, failures: dict[str, str]) -> str:
+    """The batch's status line: trials simulated, trials/s, the failed objects."""
+    fails = f", failures {len(failures)}: {', '.join(sorted(failures))}" if failures else ""
+    return f"{trials} trials, {trials / seconds if seconds > 0 else 0.0:.1f}/s{fails}"
 
 
 def run_batch(
@@ -161,12 +145,14 @@ def run_batch(
     cache_dir: Path | None = None,
     force: bool = False,
     table_format: str = "csv",
-    progress: Callable[[BatchProgress], None] | None = None,
+    reporter: Reporter | None = None,
 ) -> BatchSummary:
-    """Every object of ``items`` through the whole pipeline with ``base``'s settings."""
+    """Every object of ``items`` through the whole pipeline with ``base``'s settings: each is an
+    :class:`~pbss_engine.orchestration.stages.ObjectRun`, and :func:`~pbss_engine.orchestration.stages.drive`
+    runs them all on ``executor`` (closed at the end). reporter: one task, objects done of all
+    (:func:`progress_info` beside it)."""
     t0 = time.perf_counter()
     out = Path(out)
-    chunk_size = base.chunk_size
     if out.exists() and not out.is_dir():
         raise InputError(f"--out '{out}' is a file: give a folder for the dataset")
     if out.exists() and any(out.iterdir()) and not (out / INDEX).exists() and not (out / ".pbss-batch").exists():
@@ -175,7 +161,8 @@ def run_batch(
     atomic_write_bytes(out / ".pbss-batch", f"pbss {__version__}\n".encode())
 
     statuses: dict[str, ObjectStatus] = {}
-    prep_queue: deque[_Job] = deque()
+    runs: list[ObjectRun] = []
+    paths = {item.name: item.path for item in items}
     for item in items:
         cfg = replace(base, object=item.path, out=str(out / item.name))
         folder = out / item.name
@@ -183,134 +170,39 @@ def run_batch(
         if digest is not None and digest == config_digest(cfg) and not force:
             statuses[item.name] = _finished_status(item, folder, resumed=True)
             continue
-        prep_queue.append(_Job(item, cfg))
-
-    inflight: dict[Future[Any], tuple[str, _Job, str]] = {}
-    chunk_queue: deque[tuple[_Job, str, list[Any]]] = deque()
+        runs.append(ObjectRun(item.name, cfg, folder, force=force))
     trials = 0
     failures: dict[str, str] = {o.name: o.error for o in statuses.values() if o.status is ObjectState.FAILED}
 
-    prepared: set[str] = set()  # objects prepared and not yet finished or failed
+    def on_failed(run: ObjectRun, message: str) -> None:
+        statuses[run.name] = ObjectStatus(run.name, paths[run.name], ObjectState.FAILED, error=message)
+        failures[run.name] = message
+        log.warning("%s: %s", run.name, message)
 
-    def fail(job: _Job, message: str) -> None:
-        job.failed = True
-        statuses[job.item.name] = ObjectStatus(job.item.name, job.item.path, ObjectState.FAILED, error=message)
-        failures[job.item.name] = message
-        log.warning("%s: %s", job.item.name, message)
-        if job.prep is not None:
-            executor.release(job.prep)
-            job.prep, job.trajectories = None, []
-        prepared.discard(job.item.name)
+    def on_unit(run: ObjectRun, trajs: list[Trajectory], _: object) -> None:
+        nonlocal trials
+        trials += len(trajs)
 
-    def report() -> None:
-        if progress is None:
-            return
-        elapsed = time.perf_counter() - t0
-        done = len(statuses)
-        fresh = sum(1 for s in statuses.values() if not s.resumed)
-        left = len(items) - done
-        eta = elapsed / fresh * left if fresh else float("nan")
-        progress(BatchProgress(done, len(items), trials, trials / elapsed if elapsed > 0 else 0.0,
-                               0.0 if left == 0 else eta, dict(failures)))
-
-    def finalize(job: _Job) -> None:
-        assert job.folder is not None and job.prep is not None
-        prep = job.prep
-        summary, _ = job.folder.finish(job.prep, job.trajectories, simulation_s=job.sim_s, workers=executor.cpus,
-                                       resumed=job.resumed, t_start=job.t_start,
-                                       simulate_with=lambda cands: list(executor.submit_chunk(prep, cands).result()[0]))
-        executor.release(job.prep)
-        st = _finished_status(job.item, summary.out, resumed=False)
-        statuses[job.item.name] = st
+    def on_done(run: ObjectRun) -> None:
+        summary, _ = run.finish(executor)
+        run.drop(executor)
+        st = _finished_status(BatchItem(run.name, paths[run.name]), summary.out, resumed=False)
+        statuses[run.name] = st
         if st.status is ObjectState.FAILED:
-            failures[job.item.name] = st.error
-        job.prep, job.trajectories = None, []
-        prepared.discard(job.item.name)
-
-    def on_prepared(job: _Job, prep: Prepared) -> None:
-        assert job.folder is not None
-        job.prep = prep
-        prepared.add(job.item.name)
-        job.trajectories = job.folder.start(prep)
-        done_ids = {t.candidate_id for t in job.trajectories}
-        job.resumed = len(done_ids)
-        cands = list(prep.candidates)
-        for k in range(0, len(cands), chunk_size):
-            todo = [c for c in cands[k : k + chunk_size] if c.id not in done_ids]
-            if todo:
-                chunk_queue.append((job, f"chunk_{k // chunk_size:05d}", todo))
-                job.outstanding += 1
-        if job.outstanding == 0:
-            finalize(job)
-
-    def submit_prepare(job: _Job) -> None:
-        job.attempts += 1
-        job.t_start = time.perf_counter()
-        inflight[executor.submit_prepare(job.cfg, cache_dir)] = ("prepare", job, "")
+            failures[run.name] = st.error
 
     clean = False
-    try:
-        while prep_queue or chunk_queue or inflight:
-            while chunk_queue and sum(1 for k, _, _ in inflight.values() if k == "chunk") < executor.chunk_slots:
-                job, name, cands = chunk_queue.popleft()
-                if job.failed:
-                    continue
-                assert job.prep is not None
-                inflight[executor.submit_chunk(job.prep, cands)] = ("chunk", job, name)
-            # keep every preparation slot busy (CoACD overlaps simulation), but hold at most a few
-            # prepared objects waiting for simulation: memory stays bounded, objects finish in order
-            while (prep_queue and sum(1 for k, _, _ in inflight.values() if k == "prepare") < executor.prepare_slots
-                   and len(prepared) <= executor.prepare_slots + 1):
-                job = prep_queue.popleft()
-                try:
-                    job.folder = RunFolder(out / job.item.name, job.cfg, force=force)
-                except PbssError as e:
-                    fail(job, str(e))
-                    continue
-                submit_prepare(job)
-            if not inflight:
-                continue
-            finished, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
-            for fut in finished:
-                kind, job, name = inflight.pop(fut)
-                error = fut.exception()
-                if error is not None and kind == "prepare" and executor.crashed(error) and job.attempts < 2:
-                    executor.recover()  # the other preparations in flight died with the pool: again
-                    for f2, (k2, j2, _) in list(inflight.items()):
-                        if k2 == "prepare":
-                            inflight.pop(f2)
-                            j2.attempts -= 1
-                            submit_prepare(j2)
-                    submit_prepare(job)
-                    continue
-                if error is not None:
-                    if not job.failed:
-                        msg = describe(error)
-                        fail(job, msg if kind == "prepare" else f"simulation failed: {msg}")
-                    if not isinstance(unwrap(error), Exception):
-                        raise unwrap(error)
-                    continue
-                if job.failed:
-                    continue
-                if kind == "prepare":
-                    try:
-                        on_prepared(job, fut.result())
-                    except PbssError as e:
-                        fail(job, str(e))
-                    continue
-                trajs, seconds = fut.result()
-                assert job.folder is not None
-                job.folder.save_part(trajs, name)
-                job.trajectories.extend(trajs)
-                job.sim_s += seconds
-                job.outstanding -= 1
-                trials += len(trajs)
-                if job.outstanding == 0:
-                    finalize(job)
-            report()
-        clean = True
-    finally:
-        executor.close(wait=clean)  # interrupted: do not wait for a decomposition to end
+    with task(reporter, f"batch of {len(items)} objects ({executor.name})", total=len(items), unit="objects") as shown:
+
+        def on_round() -> None:
+            shown.update(len(statuses), info=progress_info(trials, time.perf_counter() - t0, failures))
+
+        try:
+            drive(runs, executor, cache_dir=cache_dir, keep_going=True, on_unit=on_unit, on_done=on_done,
+                  on_failed=on_failed, on_round=on_round)
+            clean = True
+        finally:
+            executor.close(wait=clean)  # interrupted: do not wait for a decomposition to end
 
     ordered = [statuses[i.name] for i in items if i.name in statuses]
     table = write_index(out, base, ordered, executor=executor.name, table_format=table_format)
@@ -346,7 +238,7 @@ def write_index(out: Path, base: RunConfig, objects: Sequence[ObjectStatus], *, 
         "generator": f"pbss {__version__}",
         "gripper": base.gripper,
         "config": cfg,
-        "executor": executor,
+        "executor": RECORDED_EXECUTOR.get(executor, executor),
         "table": table.name,
         "objects": [o.to_json() for o in objects],
         "totals": {

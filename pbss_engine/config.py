@@ -24,9 +24,10 @@ from pbss_engine.sampling import SamplerConfig
 from pbss_engine.scene import PhysicsConfig
 from pbss_engine.trial import GRAVITY_SETS, TrialConfig
 
-RunMode = Literal["hst", "hmt", "interactive"]
-Backend = Literal["threads", "processes"]  # where trials run
-ExecutorName = Literal["local", "ray"]  # where a batch's work units run (pbss batch --executor)
+RunMode = Literal["hst", "hmt", "interactive"]  # hst/hmt: deprecated (hst = one worker, hmt = the default)
+# where trials run (pbss run/batch --executor; RunConfig.backend, the key config files have used)
+Backend = Literal["threads", "processes", "ray"]
+ExecutorName = Backend
 PhysicsBackendName = Literal["mujoco", "warp"]  # which engine steps them: pbss_engine.sim.PhysicsBackend
 
 
@@ -38,7 +39,7 @@ class RunConfig:
     fit_to_gripper: bool = False  # EGAD-style: largest extent to the opening, smallest ≤ 0.8×
     bodies: BodiesPolicy = "refuse"  # a mesh of several disconnected bodies: refuse, largest, merge
     mode: RunMode = "hmt"
-    backend: Backend = "threads"
+    backend: Backend = "threads"  # where trials run: orchestration.executors (threads | processes | ray)
     physics_backend: PhysicsBackendName = "mujoco"
     workers: int = 0  # 0 = every core
     seed: int = 0  # the run's one seed: the sampler's (sampler.seed always equals it) and the subset's

@@ -9,16 +9,13 @@ from them, and a finished one started again is left as it is (:func:`finished_ru
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import os
 import platform
 import shutil
-import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -27,7 +24,7 @@ import numpy as np
 
 from pbss_engine import __version__
 from pbss_engine.config import RunConfig, save_config
-from pbss_engine.errors import Cancelled, InputError, MeshError
+from pbss_engine.errors import InputError, MeshError
 from pbss_engine.export import Grasp, GraspSet, write_grasps_h5, write_grasps_npz, write_grasps_xml
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.gripper import Gripper, load_gripper
@@ -40,13 +37,14 @@ from pbss_engine.mesh import (
     mass_trust,
 )
 from pbss_engine.metric import Explanation, MetricConfig, Outcome, Score, explain, score_poses, worst
+from pbss_engine.orchestration.executors import SimScene, ThreadExecutor
 from pbss_engine.progress import Reporter, task
 from pbss_engine.sampling import Candidate, load_candidates, sample_candidates, save_candidates
-from pbss_engine.scene import PhysicsConfig, Scene, load_scene, prepare_scene
+from pbss_engine.scene import PhysicsConfig, Scene, prepare_scene
 from pbss_engine.sim.interface import PhysicsBackend
 from pbss_engine.store import load_trajectories, save_trajectories
 from pbss_engine.transforms import Pose
-from pbss_engine.trial import Trajectory, TrialConfig, TrialRunner, run_in_worker
+from pbss_engine.trial import Trajectory, TrialConfig
 
 
 class RunObserver(Protocol):
@@ -57,9 +55,6 @@ class RunObserver(Protocol):
     def on_trial(self, candidate: Candidate, trajectories: Sequence[Trajectory], result: CandidateResult) -> None: ...
 
     def on_end(self, summary: RunSummary) -> None: ...
-
-
-Progress = Callable[[int, int, dict[str, int], float], None]
 
 
 class FanoutObserver:
@@ -368,56 +363,6 @@ def versions() -> dict[str, str]:
     }
 
 
-def _workers(cfg: RunConfig) -> int:
-    if cfg.mode == "hst":
-        return 1
-    return cfg.workers or (os.cpu_count() or 1)
-
-
-def _init_worker() -> None:
-    """A process-pool worker logs MuJoCo's messages where the parent chose ($PBSS_MUJOCO_LOG)."""
-    from pbss_engine.mujoco_log import route_mujoco_log
-
-    route_mujoco_log()
-
-
-def simulate(
-    scene: Scene,
-    candidates: Sequence[Candidate],
-    trial: TrialConfig,
-    *,
-    workers: int,
-    backend: str = "threads",
-    physics: PhysicsBackend | str = PhysicsBackend.MUJOCO,
-    on_batch: Callable[[list[Trajectory]], None] | None = None,
-) -> list[Trajectory]:
-    """Every trial of ``candidates``: ``backend`` says where they run (``threads``: one runner with
-    mujoco.rollout's native threads; ``processes``: a pool of one-thread workers), ``physics``
-    which engine steps them (:class:`~pbss_engine.sim.interface.PhysicsBackend`)."""
-    out: list[Trajectory] = []
-    step = max(1, trial.batch_size // max(1, len(trial.gravity)))
-    chunks = [list(candidates[i : i + step]) for i in range(0, len(candidates), step)]
-    if backend == "processes" and workers > 1:
-        job = functools.partial(run_in_worker, scene.xml_path, trial, PhysicsBackend.parse(physics).value)
-        with ProcessPoolExecutor(workers, initializer=_init_worker) as ex:
-            try:
-                for trajs in ex.map(job, chunks):
-                    out.extend(trajs)
-                    if on_batch:
-                        on_batch(trajs)
-            except BaseException:  # cancelled or interrupted: the chunks not started never start
-                ex.shutdown(cancel_futures=True)
-                raise
-        return out
-    runner = TrialRunner(scene, trial, nthread=workers, backend=physics)
-    for chunk in chunks:
-        trajs = runner.run(chunk)
-        out.extend(trajs)
-        if on_batch:
-            on_batch(trajs)
-    return out
-
-
 def prepare_object(cfg: RunConfig, gripper: Gripper) -> ObjectMesh:
     if not cfg.object:
         raise InputError("no object given: pass an OBJ or STL path (or set 'object' in --config)")
@@ -480,7 +425,7 @@ def prepare(cfg: RunConfig, *, cache_dir: Path | None = None,
             candidates: Sequence[Candidate] | None = None, reporter: Reporter | None = None) -> Prepared:
     """Sample the candidates (or take ``candidates`` as given) and build the scene (CoACD, cached)
     of one object."""
-    return _prepare(cfg, cache_dir, inputs, given=candidates, reporter=reporter)[0]
+    return prepare_run(cfg, cache_dir, inputs, given=candidates, reporter=reporter)[0]
 
 
 def sampled_candidates(cfg: RunConfig, obj: ObjectMesh, gripper: Gripper, *,
@@ -505,11 +450,11 @@ def sampled_candidates(cfg: RunConfig, obj: ObjectMesh, gripper: Gripper, *,
     return candidates, seconds
 
 
-def _prepare(cfg: RunConfig, cache_dir: Path | None, inputs: tuple[Gripper, ObjectMesh] | None,
-             *, given: Sequence[Candidate] | None = None, reporter: Reporter | None = None,
-             sampled: tuple[list[Candidate], float] | None = None) -> tuple[Prepared, Scene]:
-    """``given``: these candidates instead of sampling; ``sampled``: the sampler's answer already
-    at hand (:func:`sampled_candidates`)."""
+def prepare_run(cfg: RunConfig, cache_dir: Path | None, inputs: tuple[Gripper, ObjectMesh] | None,
+                *, given: Sequence[Candidate] | None = None, reporter: Reporter | None = None,
+                sampled: tuple[list[Candidate], float] | None = None) -> tuple[Prepared, Scene]:
+    """:func:`prepare`, also returning the scene. ``given``: these candidates instead of sampling;
+    ``sampled``: the sampler's answer already at hand (:func:`sampled_candidates`)."""
     gripper, obj = inputs or load_inputs(cfg)
     timings: dict[str, float] = {}
     if given is not None:
@@ -748,138 +693,6 @@ def _check_out(out: Path, digest: str, force: bool) -> list[Path]:
     return []
 
 
-def run_pipeline(
-    cfg: RunConfig,
-    *,
-    out: Path | None = None,
-    cache_dir: Path | None = None,
-    observer: RunObserver | None = None,
-    progress: Progress | None = None,
-    force: bool = False,
-    reporter: Reporter | None = None,
-    inputs: tuple[Gripper, ObjectMesh] | None = None,
-    cancel: threading.Event | None = None,
-) -> RunSummary:
-    """The whole job. Returns counts and timings; everything else is in the run folder.
-
-    A folder that already holds the finished run of ``cfg`` (same config, same object and gripper
-    files) is left as it is: the summary read back from it has ``finished_before``. A finished
-    run of anything else there is an InputError unless ``force``.
-    progress: called after every simulated batch (done, total, counts, seconds).
-    reporter: told what each stage is doing (:mod:`pbss_engine.progress`).
-    inputs: the gripper and object of ``cfg`` when the caller loaded them already (load_inputs).
-    cancel: when set (from any thread), stops the run after the simulation batch in progress
-    with :class:`Cancelled`; the finished batches are saved first, so the same run resumes.
-    """
-    return run_stages(cfg, out=out, cache_dir=cache_dir, observer=observer, progress=progress, force=force,
-                      reporter=reporter, inputs=inputs, cancel=cancel)[0]
-
-
-def run_stages(
-    cfg: RunConfig,
-    *,
-    out: Path | None = None,
-    cache_dir: Path | None = None,
-    observer: RunObserver | None = None,
-    progress: Progress | None = None,
-    force: bool = False,
-    candidates: Sequence[Candidate] | None = None,
-    source: dict[str, Any] | None = None,
-    inputs: tuple[Gripper, ObjectMesh] | None = None,
-    reporter: Reporter | None = None,
-    cancel: threading.Event | None = None,
-) -> tuple[RunSummary, list[CandidateResult]]:
-    """:func:`run_pipeline`, also returning every candidate's result (in candidate order).
-
-    ``candidates``: validate these instead of sampling (``pbss validate``); their digest joins the
-    run's, and ``source`` (where they came from) goes into run.json. ``inputs``: the gripper and
-    object already loaded from ``cfg``. ``cancel``: as for :func:`run_pipeline`.
-    """
-    t_start = time.perf_counter()
-    out = Path(out or cfg.out or default_out(cfg))
-    inputs = inputs or load_inputs(cfg)  # bad input fails here, before --force touches anything
-    salt = "" if candidates is None else _candidates_digest(candidates)
-    if not force:
-        done_before = finished_run(out, cfg, inputs, salt=salt)
-        if done_before is not None:
-            done = load_run(out)
-            return done_before, score_candidates(done.candidates, done.trajectories, cfg.metric)
-    # so does an object with nothing to grasp, before --force touches anything
-    sampled = None if candidates is not None else sampled_candidates(cfg, inputs[1], inputs[0], reporter=reporter)
-    folder = RunFolder(out, cfg, force=force, salt=salt, source=source)
-    prep, scene = _prepare(cfg, cache_dir, inputs, given=candidates, reporter=reporter, sampled=sampled)
-    trajectories = folder.start(prep)
-    candidates = list(prep.candidates)
-    if observer is not None:
-        observer.on_start(scene, candidates, cfg)
-
-    done_ids = {t.candidate_id for t in trajectories}
-    resumed = len(done_ids)
-    todo = [c for c in candidates if c.id not in done_ids]
-    by_id = {c.id: c for c in candidates}
-    ngrav = len(cfg.trial.gravity)
-    total = len(candidates) * ngrav
-    counts = count_outcomes(score_candidates(candidates, trajectories, cfg.metric))
-    t_sim = time.perf_counter()
-
-    pending: list[Trajectory] = []
-
-    def flush() -> None:
-        folder.save_part(pending)
-        pending.clear()
-
-    def check_cancel() -> None:
-        if cancel is not None and cancel.is_set():
-            flush()
-            raise Cancelled(f"run cancelled after {len(trajectories)} of {total} trials; the finished ones are "
-                            f"kept in '{out}': start the same run again to resume")
-
-    def on_batch(trajs: list[Trajectory]) -> None:
-        trajectories.extend(trajs)
-        pending.extend(trajs)
-        ids = list(dict.fromkeys(t.candidate_id for t in trajs))
-        results = score_candidates([by_id[i] for i in ids], trajs, cfg.metric)
-        for r in results:
-            counts[r.outcome.value] += 1
-            if observer is not None:
-                observer.on_trial(by_id[r.candidate_id], [t for t in trajs if t.candidate_id == r.candidate_id], r)
-        if len(pending) >= cfg.chunk_size * ngrav:
-            flush()
-        if progress is not None:
-            progress(len(trajectories), total, dict(counts), time.perf_counter() - t_sim)
-        check_cancel()
-
-    check_cancel()
-    workers = _workers(cfg)
-    kind = "thread" if cfg.backend == "threads" or workers == 1 else "process"
-    what = f"simulating trials on {workers} {kind}{'' if workers == 1 else ('s' if kind == 'thread' else 'es')}"
-    with task(reporter, what, total=total, unit="trials") as sim:
-        sim.update(len(trajectories), info=_counts_text(counts))
-
-        def on_batch_shown(trajs: list[Trajectory]) -> None:
-            on_batch(trajs)
-            sim.update(len(trajectories), info=_counts_text(counts))
-
-        simulate(scene, todo, cfg.trial, workers=workers, backend=cfg.backend, physics=cfg.physics_backend,
-                 on_batch=on_batch_shown)
-    flush()
-    summary, results = folder.finish(prep, trajectories, simulation_s=time.perf_counter() - t_sim, workers=workers,
-                                     resumed=resumed, t_start=t_start, reporter=reporter)
-    if observer is not None:
-        observer.on_end(summary)
-    return summary, results
-
-
-def _candidates_digest(candidates: Sequence[Candidate]) -> str:
-    doc = json.dumps([c.to_json() for c in candidates], sort_keys=True)
-    return hashlib.sha256(doc.encode()).hexdigest()[:16]
-
-
-def _counts_text(counts: dict[str, int]) -> str:
-    order = ("good", "discovered", "bad", "fall", "unstable")
-    return " ".join(f"{k} {counts[k]}" for k in order if k in counts and (counts[k] or k in ("good", "bad")))
-
-
 def write_results(path: Path, results: Sequence[CandidateResult], metric: MetricConfig,
                   *, confirmed: dict[str, Confirmation] | None = None) -> None:
     """``results.json``: every candidate's scores, outcome and reason; a discovered candidate links
@@ -905,11 +718,16 @@ def write_results(path: Path, results: Sequence[CandidateResult], metric: Metric
 
 
 def simulate_confirmations(scene_xml: Path, candidates: Sequence[Candidate], trial: TrialConfig, *,
-                           workers: int) -> list[Trajectory]:
-    """The confirmation trials of ``candidates`` in the run's own copy of its scene."""
+                           workers: int, physics: PhysicsBackend | str = PhysicsBackend.MUJOCO) -> list[Trajectory]:
+    """The confirmation trials of ``candidates`` in the run's own copy of its scene, on ``workers``
+    threads (a run's own confirmations go through its executor: :mod:`pbss_engine.orchestration`)."""
     if not candidates:
         return []
-    return simulate(load_scene(scene_xml), candidates, trial, workers=workers)
+    executor = ThreadExecutor(workers=workers)
+    try:
+        return executor.submit_chunk(SimScene(str(scene_xml), trial, physics), candidates).result()[0]
+    finally:
+        executor.close()
 
 
 def save_confirmations(out: Path, candidates: Sequence[Candidate], trajectories: Sequence[Trajectory],

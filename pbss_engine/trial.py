@@ -64,7 +64,6 @@ __all__ = [
     "TrialConfig",
     "TrialRunner",
     "min_jerk",
-    "run_in_worker",
     "warning_reason",
 ]
 
@@ -403,7 +402,8 @@ class TrialRunner:
 class RunnerCache:
     """Trial runners by (scene file, trial protocol, backend, threads), the least recently used
     dropped beyond ``size``: building a runner settles the fingers and (Warp) uploads the model,
-    so every place that simulates many chunks of one scene keeps its runners here."""
+    so every place that simulates many chunks of one scene keeps its runners here (each executor
+    of :mod:`pbss_engine.orchestration.executors` one, each of its worker processes one)."""
 
     def __init__(self, size: int = 4) -> None:
         self.size = size
@@ -432,13 +432,3 @@ class RunnerCache:
         """Forget every runner of the scene ``xml_path``."""
         for key in [k for k in self._runners if k[0] == str(xml_path)]:
             del self._runners[key]
-
-
-_PROCESS_RUNNERS = RunnerCache()  # the runners of a worker process (process pool or Ray worker)
-
-
-def run_in_worker(
-    xml_path: str, trial: TrialConfig, backend: PhysicsBackend | str, candidates: Sequence[Candidate]
-) -> list[Trajectory]:
-    """Trajectories of ``candidates`` on one thread of a worker process, its runners cached."""
-    return _PROCESS_RUNNERS.get(xml_path, trial, nthread=1, backend=backend).run(candidates)

@@ -1,7 +1,7 @@
 """``pbss validate``: PBSS's trial and metric on grasps given from outside, into a normal run folder.
 
 The grasps become candidates (one per pose, in input order, ids ``v00000``…) and go through the
-same stages as ``pbss run`` (:func:`pbss_engine.pipeline.run_stages`: scene, simulation, scoring,
+same stages as ``pbss run`` (:func:`pbss_engine.orchestration.stages.run_stages`: scene, simulation, scoring,
 export) with sampling replaced by the given poses, so ``pbss app``, ``eval``, ``rescore`` and
 ``export`` work on the folder. When the grasps carry their own labels, ``agreement.json`` holds
 the confusion table of PBSS's outcomes against them and, for every disagreement, why.
@@ -25,7 +25,8 @@ from pbss_engine.gripper import G_REF, HandGeometry
 from pbss_engine.interchange import ExternalGrasps, read_grasps
 from pbss_engine.mesh import ObjectMesh
 from pbss_engine.metric import Outcome
-from pbss_engine.pipeline import CandidateResult, Progress, RunObserver, RunSummary, load_inputs, run_stages
+from pbss_engine.orchestration.stages import run_stages
+from pbss_engine.pipeline import CandidateResult, RunObserver, RunSummary, load_inputs
 from pbss_engine.progress import Reporter
 from pbss_engine.sampling import Candidate, GraspMode
 from pbss_engine.transforms import Pose
@@ -158,7 +159,6 @@ def validate_poses(
     cfg: RunConfig | None = None,
     labels: np.ndarray | None = None,
     observer: RunObserver | None = None,
-    progress: Progress | None = None,
     force: bool = False,
     mode: GraspMode = "outer",
     cache_dir: Path | None = None,
@@ -173,8 +173,8 @@ def validate_poses(
     the grasps' own success labels (truthy = success), compared in ``agreement.json``. mode: how
     the hand starts (outer: open, closing on the object). cfg: physics, trial, metric, scale and
     workers (its object, gripper and out are replaced); source: recorded in run.json;
-    reporter: told what each stage is doing (:mod:`pbss_engine.progress`).
-    cancel: stops after the simulation batch in progress (:class:`~pbss_engine.errors.Cancelled`),
+    reporter: told what each stage is doing (:mod:`pbss_engine.progress`; the simulation's task
+    carries the outcome counts). cancel: stops after the simulation unit in progress (:class:`~pbss_engine.errors.Cancelled`),
     keeping it.
     """
     base = cfg or RunConfig()
@@ -194,7 +194,7 @@ def validate_poses(
     _check_near_object(gref, obj, g.geometry)
     candidates = poses_to_candidates(gref, obj, g.geometry, mode=mode)
     src = {"kind": "validate", "frame": frame, "grasps": len(candidates), "labels": lab is not None, **(source or {})}
-    summary, results = run_stages(cfg, out=Path(out), cache_dir=cache_dir, observer=observer, progress=progress,
+    summary, results = run_stages(cfg, out=Path(out), cache_dir=cache_dir, observer=observer,
                                   force=force, candidates=candidates, source=src, inputs=inputs,
                                   reporter=reporter, cancel=cancel)
     agreement = None

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import threading
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,8 @@ import numpy as np
 
 from pbss_engine.config import RunConfig, load_config
 from pbss_engine.gripper import Gripper, load_gripper
-from pbss_engine.pipeline import Progress, config_digest
+from pbss_engine.pipeline import config_digest
+from pbss_engine.progress import NULL_TASK, Reporter, Task
 from pbss_ros.protocol import Job, pose_json
 
 
@@ -32,6 +34,46 @@ class Reply:
     gripper: Gripper
     object_path: Path
     scale: float
+
+
+# stage, trials done, trials in all, outcome counts, what the stage does
+Feedback = Callable[[str, int, int, dict[str, int], str], None]
+
+
+class _TrialsFeedback:
+    def __init__(self, send: Feedback, what: str, total: float | None) -> None:
+        self.send, self.what, self.total = send, what, int(total or 0)
+        self.started = False
+
+    def update(self, done: float, *, info: str = "", counts: Mapping[str, int] | None = None) -> None:
+        if not self.started:  # the first update only says where the task starts (a resumed run's trials)
+            self.started = True
+            return
+        self.send("simulating", int(done), self.total, dict(counts or {}), self.what)
+
+    def close(self) -> None:
+        return
+
+
+class FeedbackReporter:
+    """A job's progress as action feedback: the :class:`~pbss_engine.progress.Reporter` a job runs
+    with. Each stage's start is one ``preparing`` message (``finishing`` after the simulation), the
+    simulation (the task counting ``trials``) one ``simulating`` message after every unit, with the
+    outcome counts so far."""
+
+    def __init__(self, send: Feedback) -> None:
+        self.send = send
+        self._simulated = False
+
+    def task(self, what: str, *, total: float | None = None, unit: str = "") -> Task:
+        if unit == "trials":
+            self._simulated = True
+            return _TrialsFeedback(self.send, what, total)
+        self.send("finishing" if self._simulated else "preparing", 0, 0, {}, what)
+        return NULL_TASK
+
+    def note(self, text: str) -> None:
+        return
 
 
 def _file_digest(path: Path) -> str:
@@ -75,24 +117,25 @@ class JobRunner:
         sub = "runs" if job.kind == "generate_grasps" else "validate"
         return self.root / sub / f"{name}-{key}"
 
-    def run(self, job: Job, *, progress: Progress | None = None, cancel: threading.Event | None = None) -> Reply:
-        """Run (or find) the job's run; raises PbssError (Cancelled included) with the reply's line."""
+    def run(self, job: Job, *, reporter: Reporter | None = None, cancel: threading.Event | None = None) -> Reply:
+        """Run (or find) the job's run; raises PbssError (Cancelled included) with the reply's line.
+        reporter: told what each stage does (:class:`FeedbackReporter` for action feedback)."""
         cfg = self.config(job)
         out = self.folder(job, cfg)
         gripper = self._gripper(cfg.gripper)
         cached = (out / "run.json").is_file() and not job.force
         if not cached:
             if job.kind == "generate_grasps":
-                from pbss_engine.pipeline import run_pipeline
+                from pbss_engine.orchestration.stages import run_pipeline
 
-                run_pipeline(cfg, out=out, cache_dir=self.cache_dir, progress=progress, cancel=cancel,
+                run_pipeline(cfg, out=out, cache_dir=self.cache_dir, reporter=reporter, cancel=cancel,
                              force=job.force)
             else:
                 from pbss_engine.validate import validate_poses
 
                 assert job.transforms is not None
                 validate_poses(job.transforms, object_path=job.object_path, gripper=cfg.gripper, out=out,
-                               frame=job.frame, cfg=cfg, progress=progress, force=job.force,
+                               frame=job.frame, cfg=cfg, reporter=reporter, force=job.force,
                                mode=job.mode,  # type: ignore[arg-type]
                                cache_dir=self.cache_dir, cancel=cancel, source={"via": "ros"})
         run = json.loads((out / "run.json").read_text())

@@ -42,7 +42,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from pbss_engine.errors import Cancelled, PbssError
-from pbss_ros.jobs import JobRunner, Reply
+from pbss_ros.jobs import FeedbackReporter, JobRunner, Reply
 from pbss_ros.protocol import JOB_KINDS, VERSION, Job, RequestError, dumps, parse_request
 
 log = logging.getLogger("pbss.ros")
@@ -196,22 +196,20 @@ class PbssNode:
     def _run(self, goal_id: str, g: _Goal) -> None:
         t0 = time.perf_counter()
 
-        def feedback(stage: str, done: int = 0, total: int = 0, counts: dict[str, int] | None = None) -> None:
+        def feedback(stage: str, done: int = 0, total: int = 0, counts: dict[str, int] | None = None,
+                     what: str = "") -> None:
             msg = String()
-            msg.data = dumps({"goal_id": goal_id, "job": g.kind, "stage": stage, "trials_done": done,
+            msg.data = dumps({"goal_id": goal_id, "job": g.kind, "stage": stage, "task": what, "trials_done": done,
                               "trials_total": total, "counts": counts or {}, "elapsed_s": time.perf_counter() - t0})
             self._feedback[g.kind].publish(msg)
             self._progress.publish(msg)
-
-        def progress(done: int, total: int, counts: dict[str, int], elapsed: float) -> None:
-            feedback("simulating", done, total, counts)
 
         feedback("preparing")
         status = GoalStatus.STATUS_SUCCEEDED
         out: dict[str, Any] = {"goal_id": goal_id, "status": "succeeded", "error": ""}
         reply: Reply | None = None
         try:
-            reply = self.runner.run(g.job, progress=progress, cancel=g.cancel)
+            reply = self.runner.run(g.job, reporter=FeedbackReporter(feedback), cancel=g.cancel)
             out.update(reply.payload)
         except Cancelled as e:
             status, out = GoalStatus.STATUS_CANCELED, {"goal_id": goal_id, "status": "canceled", "error": str(e)}

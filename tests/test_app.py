@@ -133,14 +133,14 @@ def test_trials_rows_and_relabel_match_score_candidates(server: object, served: 
 def test_each_trial_says_why_and_a_discovered_one_whether_confirmed(tmp_path: Path, cache_dir: Path) -> None:
     """A real run where most trials move (the demo mug, heavy and slippery): each row's reason and its
     numbers are results.json's, and a discovered candidate carries its confirmation link."""
-    from pbss_engine import pipeline
     from pbss_engine.config import load_config
     from pbss_engine.demo import demo_object
+    from pbss_engine.orchestration import stages
     from pbss_viz.app_data import index_run
 
     cfg = load_config(None, {"object": str(demo_object(tmp_path)), "max_candidates": 10, "workers": 1,
                              "physics.friction": 0.05, "physics.density": 3000.0})
-    pipeline.run_pipeline(cfg, out=tmp_path / "run", cache_dir=cache_dir)
+    stages.run_pipeline(cfg, out=tmp_path / "run", cache_dir=cache_dir)
     res = {c["id"]: c for c in json.loads((tmp_path / "run" / "results.json").read_text())["candidates"]}
     rows = index_run(tmp_path / "run").rows()
     assert {r["reason"] for r in rows} - {None}, "no trial of the slippery mug failed"

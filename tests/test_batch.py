@@ -19,8 +19,8 @@ import trimesh
 from pbss_engine import batch
 from pbss_engine.config import load_config
 from pbss_engine.errors import InputError, MissingDependencyError
-from pbss_engine.executors import LocalExecutor, make_executor
 from pbss_engine.export import read_grasps_h5, read_grasps_xml
+from pbss_engine.orchestration.executors import ThreadExecutor, make_executor
 from pbss_engine.store import load_trajectories
 
 pytestmark = pytest.mark.slow  # whole batches, Ray, SIGKILL: ~60 s
@@ -55,7 +55,7 @@ def meshes(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 def local_batch(meshes: list[Path], cache_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("batch") / "local"
     summary = batch.run_batch(load_config(None, SMALL), batch.collect_objects(meshes), out=out,
-                              executor=LocalExecutor(workers=2), cache_dir=cache_dir)
+                              executor=ThreadExecutor(workers=2), cache_dir=cache_dir)
     assert [o.name for o in summary.failures] == ["broken"]
     return out
 
@@ -270,7 +270,7 @@ def test_parquet_table_and_an_object_where_nothing_holds(meshes: list[Path], cac
     # without friction nothing holds: the object finishes, is reported failed, and the batch goes on
     cfg = load_config(None, {**SMALL, "max_candidates": 6, "physics.friction": 0.0})
     summary = batch.run_batch(cfg, batch.collect_objects(meshes[:1]), out=tmp_path / "ice",
-                              executor=LocalExecutor(workers=2), cache_dir=cache_dir, table_format="parquet")
+                              executor=ThreadExecutor(workers=2), cache_dir=cache_dir, table_format="parquet")
     [box] = summary.objects
     assert box.status is batch.ObjectState.FAILED and box.error.startswith("no candidate held (6 tried")
     assert (tmp_path / "ice" / "box" / "run.json").is_file()  # finished: a resume does not redo it

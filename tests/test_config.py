@@ -55,7 +55,7 @@ def test_replace_keeps_one_seed() -> None:
     assert cfg.sampler.seed == 11
 
 
-@pytest.mark.parametrize(("key", "choices"), [("backend", ("threads", "processes")), ("mode", ("hst", "hmt", "interactive")),
+@pytest.mark.parametrize(("key", "choices"), [("backend", ("threads", "processes", "ray")), ("mode", ("hst", "hmt", "interactive")),
                                               ("physics_backend", ("mujoco", "warp"))])
 def test_where_and_how_trials_run_are_validated_in_the_config(key: str, choices: tuple[str, ...]) -> None:
     for c in choices:
@@ -79,10 +79,11 @@ def test_the_command_line_offers_the_configs_choices() -> None:
         action = next(a for a in sub.choices[command]._actions if flag in a.option_strings)
         return tuple(action.choices or ())
 
-    assert choices("run", "--backend") == get_args(Backend)
+    assert choices("run", "--executor") == get_args(Backend) == get_args(ExecutorName)
+    assert choices("run", "--backend") == tuple(b for b in get_args(Backend) if b != "ray")  # deprecated alias
     assert choices("run", "--mode") == get_args(RunMode)
     assert choices("run", "--physics") == get_args(PhysicsBackendName)
-    assert choices("batch", "--executor") == get_args(ExecutorName)
+    assert choices("batch", "--executor") == (*get_args(ExecutorName), "local")  # local: deprecated alias
 
 
 def test_a_batch_objects_state_is_an_enum() -> None:

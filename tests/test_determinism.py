@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from pbss_engine import pipeline
 from pbss_engine.cache import ZIP_DATE
 from pbss_engine.config import load_config
 from pbss_engine.demo import demo_object
+from pbss_engine.orchestration import stages
 
 pytestmark = pytest.mark.slow  # four demo-mug runs: ~9 s
 
@@ -36,7 +36,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory, cache_dir: Path) -> dict[str,
                                  "trial.gravity": "five", "physics.friction": 0.05, "physics.density": 3000.0,
                                  "trial.batch_size": 16})
         out[name] = base / name
-        pipeline.run_pipeline(cfg, out=out[name], cache_dir=cache_dir)
+        stages.run_pipeline(cfg, out=out[name], cache_dir=cache_dir)
         t_first = t_first or time.time()
     return out
 

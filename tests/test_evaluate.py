@@ -308,7 +308,7 @@ def test_box_stats() -> None:
 @pytest.fixture(scope="module")
 def cube_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     from pbss_engine.config import load_config
-    from pbss_engine.pipeline import run_pipeline
+    from pbss_engine.orchestration.stages import run_pipeline
 
     root = tmp_path_factory.mktemp("eval")
     p = root / "cube.obj"

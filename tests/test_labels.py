@@ -18,6 +18,7 @@ from pbss_engine.export import read_grasps_h5, read_grasps_xml
 from pbss_engine.gripper import load_gripper
 from pbss_engine.mesh import mass_properties, mass_trust, object_from_trimesh
 from pbss_engine.metric import HELD_M, HELD_RAD, Outcome, Reason, explain
+from pbss_engine.orchestration import stages
 from pbss_engine.transforms import axis_angle_quat
 
 # -- outcome reasons ------------------------------------------------------------------------------
@@ -171,7 +172,7 @@ def test_the_run_records_its_mass_method(tmp_path: Path, cache_dir: Path) -> Non
     p = tmp_path / "cup.obj"
     open_cup()[0].export(p)
     cfg = load_config(None, {"object": str(p), "max_candidates": 2, "physics.mass": 0.1})
-    pipeline.run_pipeline(cfg, out=tmp_path / "run", cache_dir=cache_dir)
+    stages.run_pipeline(cfg, out=tmp_path / "run", cache_dir=cache_dir)
     run = json.loads((tmp_path / "run" / "run.json").read_text())
     assert run["object"]["mass_method"] == "capped"
     assert run["object"]["mass_given_kg"] == 0.1
@@ -204,7 +205,7 @@ def slippery_run(tmp_path_factory: pytest.TempPathFactory, cache_dir: Path) -> P
     base = tmp_path_factory.mktemp("confirm")
     cfg = load_config(None, {"object": str(demo_object(base)), "max_candidates": 10, "workers": 2,
                              "physics.friction": 0.05, "physics.density": 3000.0})
-    pipeline.run_pipeline(cfg, out=base / "run", cache_dir=cache_dir)
+    stages.run_pipeline(cfg, out=base / "run", cache_dir=cache_dir)
     return base / "run"
 
 

@@ -28,7 +28,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def gravity_run(runs: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
     """3 candidates of the box, each under five gravity directions (15 trials)."""
     from pbss_engine.config import load_config
-    from pbss_engine.pipeline import run_pipeline
+    from pbss_engine.orchestration.stages import run_pipeline
 
     base = runs["run"].parent
     cfg = load_config(None, {"object": str(base / "box.obj"), "gripper": "franka_hand", "max_candidates": 3,

@@ -9,11 +9,11 @@ from pathlib import Path
 import pytest
 import trimesh
 
-from pbss_engine import pipeline
 from pbss_engine.config import load_config
 from pbss_engine.errors import GripperError
 from pbss_engine.frames import gripper_frames
 from pbss_engine.gripper import load_gripper
+from pbss_engine.orchestration import stages
 from pbss_engine.parallel_jaw import JawDimensions, parallel_jaw_mjcf, write_parallel_jaw
 
 
@@ -43,7 +43,7 @@ def test_holds_a_box_in_the_trial(cache_dir: Path, tmp_path: Path) -> None:
     trimesh.creation.box((0.04, 0.03, 0.05)).export(box)
     jaw = write_parallel_jaw(JawDimensions(0.02, 0.01, 0.05, 0.08, 70.0), tmp_path)
     cfg = load_config(None, {"object": str(box), "gripper": str(jaw), "max_candidates": 10, "sampler.num_samples": 40})
-    pipeline.run_pipeline(cfg, out=tmp_path / "run", cache_dir=cache_dir)
+    stages.run_pipeline(cfg, out=tmp_path / "run", cache_dir=cache_dir)
     counts = json.loads((tmp_path / "run" / "run.json").read_text())["counts"]
     assert counts["good"] >= 8 and counts["fall"] == 0 and counts["unstable"] == 0
 

@@ -15,6 +15,8 @@ from pbss_engine.config import load_config
 from pbss_engine.errors import Cancelled, ConfigError, InputError
 from pbss_engine.export import read_grasps_xml
 from pbss_engine.metric import MetricConfig
+from pbss_engine.orchestration import stages
+from pbss_engine.progress import ProgressReporter
 from pbss_engine.store import load_trajectories
 
 
@@ -35,7 +37,7 @@ def small(obj: Path, **over: object) -> dict[str, object]:
 @pytest.fixture(scope="module")
 def hst_run(box_obj: Path, cache_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("runs") / "hst"
-    pipeline.run_pipeline(load_config(None, small(box_obj, mode="hst")), out=out, cache_dir=cache_dir)
+    stages.run_pipeline(load_config(None, small(box_obj, mode="hst")), out=out, cache_dir=cache_dir)
     return out
 
 
@@ -58,7 +60,7 @@ def test_outputs(hst_run: Path) -> None:
 
 
 def test_hmt_equals_hst(hst_run: Path, box_obj: Path, cache_dir: Path, tmp_path: Path) -> None:
-    pipeline.run_pipeline(load_config(None, small(box_obj, mode="hmt", workers=2)), out=tmp_path / "hmt", cache_dir=cache_dir)
+    stages.run_pipeline(load_config(None, small(box_obj, mode="hmt", workers=2)), out=tmp_path / "hmt", cache_dir=cache_dir)
     a = load_trajectories(hst_run / "trajectories.npz")
     b = load_trajectories(tmp_path / "hmt" / "trajectories.npz")
     assert [t.candidate_id for t in a] == [t.candidate_id for t in b]
@@ -70,7 +72,7 @@ def test_hmt_equals_hst(hst_run: Path, box_obj: Path, cache_dir: Path, tmp_path:
 
 def test_processes_backend_equals_threads(hst_run: Path, box_obj: Path, cache_dir: Path, tmp_path: Path) -> None:
     cfg = load_config(None, small(box_obj, backend="processes", workers=2))
-    pipeline.run_pipeline(cfg, out=tmp_path / "proc", cache_dir=cache_dir)
+    stages.run_pipeline(cfg, out=tmp_path / "proc", cache_dir=cache_dir)
     assert (hst_run / "grasps.xml").read_text() == (tmp_path / "proc" / "grasps.xml").read_text()
 
 
@@ -97,27 +99,27 @@ def test_resume_after_interruption(box_obj: Path, cache_dir: Path, tmp_path: Pat
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        pipeline.run_pipeline(cfg, out=out, cache_dir=cache_dir, progress=stop_after_two)
+        stages.run_pipeline(cfg, out=out, cache_dir=cache_dir, reporter=ProgressReporter(stop_after_two))
     assert list((out / "parts").glob("part_*.npz"))
     assert not (out / "run.json").exists()
-    summary = pipeline.run_pipeline(cfg, out=out, cache_dir=cache_dir)
+    summary = stages.run_pipeline(cfg, out=out, cache_dir=cache_dir)
     assert summary.resumed_candidates >= 4
     ref = tmp_path / "fresh"
-    pipeline.run_pipeline(cfg, out=ref, cache_dir=cache_dir)
+    stages.run_pipeline(cfg, out=ref, cache_dir=cache_dir)
     assert (out / "grasps.xml").read_text() == (ref / "grasps.xml").read_text()
 
 
 def test_a_finished_run_again_is_a_no_op_and_another_config_is_refused(hst_run: Path, box_obj: Path,
                                                                         cache_dir: Path) -> None:
     before = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in hst_run.iterdir() if p.is_file()}
-    again = pipeline.run_pipeline(load_config(None, small(box_obj, mode="hst")), out=hst_run, cache_dir=cache_dir)
+    again = stages.run_pipeline(load_config(None, small(box_obj, mode="hst")), out=hst_run, cache_dir=cache_dir)
     assert again.finished_before and again.out == hst_run
     run = json.loads((hst_run / "run.json").read_text())
     assert again.grasps == run["grasps"] and again.counts == run["counts"]
     after = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in hst_run.iterdir() if p.is_file()}
     assert after == before  # nothing rewritten
     with pytest.raises(InputError, match="another config: pass --force"):
-        pipeline.run_pipeline(load_config(None, small(box_obj, mode="hst", seed=5)), out=hst_run, cache_dir=cache_dir)
+        stages.run_pipeline(load_config(None, small(box_obj, mode="hst", seed=5)), out=hst_run, cache_dir=cache_dir)
     assert json.loads((hst_run / "run.json").read_text()) == run
 
 
@@ -138,14 +140,15 @@ def test_cancel_keeps_finished_batches_and_resumes(backend: str, box_obj: Path, 
         cancel.set()
 
     with pytest.raises(Cancelled, match="start the same run again to resume"):
-        pipeline.run_pipeline(cfg, out=out, cache_dir=cache_dir, progress=cancel_at_first_batch, cancel=cancel)
+        stages.run_pipeline(cfg, out=out, cache_dir=cache_dir, reporter=ProgressReporter(cancel_at_first_batch),
+                            cancel=cancel)
     assert seen == [4]  # no batch after the cancel
     saved = [t for p in sorted((out / "parts").glob("part_*.npz")) for t in load_trajectories(p)]
     assert len(saved) == 4 and not (out / "run.json").exists()
-    summary = pipeline.run_pipeline(cfg, out=out, cache_dir=cache_dir)
+    summary = stages.run_pipeline(cfg, out=out, cache_dir=cache_dir)
     assert summary.resumed_candidates == 4 and summary.trials == 10
     ref = tmp_path / "fresh"
-    pipeline.run_pipeline(cfg, out=ref, cache_dir=cache_dir)
+    stages.run_pipeline(cfg, out=ref, cache_dir=cache_dir)
     assert (out / "grasps.xml").read_text() == (ref / "grasps.xml").read_text()
 
 
@@ -156,7 +159,7 @@ def test_cancel_before_simulation_writes_no_trial(box_obj: Path, cache_dir: Path
     cancel.set()
     out = tmp_path / "early"
     with pytest.raises(Cancelled, match="after 0 of 10 trials"):
-        pipeline.run_pipeline(load_config(None, small(box_obj)), out=out, cache_dir=cache_dir, cancel=cancel)
+        stages.run_pipeline(load_config(None, small(box_obj)), out=out, cache_dir=cache_dir, cancel=cancel)
     assert not list((out / "parts").glob("part_*.npz")) and not (out / "run.json").exists()
 
 
@@ -185,7 +188,7 @@ def test_egad_run_writes_good_grasps(gripper: str, cache_dir: Path, tmp_path: Pa
 
     mesh = data_path("egad_eval", "G2.obj")
     cfg = load_config(None, {"object": str(mesh), "gripper": gripper, "fit_to_gripper": True, "max_candidates": 24})
-    s = pipeline.run_pipeline(cfg, out=tmp_path / "egad", cache_dir=cache_dir)
+    s = stages.run_pipeline(cfg, out=tmp_path / "egad", cache_dir=cache_dir)
     gs = read_grasps_xml(tmp_path / "egad" / "grasps.xml")
     assert s.counts["good"] > 0 and any(g.kind == "good" for g in gs.grasps)
     assert gs.gripper == gripper and gs.scale == pytest.approx(s.scene and json.loads((tmp_path / "egad" / "run.json").read_text())["object"]["scale"])
@@ -196,7 +199,7 @@ def test_demo_mug_has_inner_and_outer_grasps(cache_dir: Path, tmp_path: Path) ->
 
     path = demo_object(tmp_path)
     cfg = load_config(None, {"object": str(path), "gripper": "franka_hand", "max_candidates": 60, "seed": 1})
-    s = pipeline.run_pipeline(cfg, out=tmp_path / "demo", cache_dir=cache_dir)
+    s = stages.run_pipeline(cfg, out=tmp_path / "demo", cache_dir=cache_dir)
     run = json.loads((tmp_path / "demo" / "run.json").read_text())
     assert run["candidates_by_mode"]["inner"] > 0 and run["candidates_by_mode"]["outer"] > 0
     modes = {g.mode for g in read_grasps_xml(tmp_path / "demo" / "grasps.xml").grasps}
@@ -207,11 +210,11 @@ def test_force_never_deletes_before_inputs_are_valid_or_foreign_folders(hst_run:
                                                                          tmp_path: Path) -> None:
     bad = load_config(None, small(box_obj, object=str(tmp_path / "missing.obj")))
     with pytest.raises(InputError, match="does not exist"):
-        pipeline.run_pipeline(bad, out=hst_run, cache_dir=cache_dir, force=True)
+        stages.run_pipeline(bad, out=hst_run, cache_dir=cache_dir, force=True)
     assert (hst_run / "run.json").exists()  # the finished run survived
     foreign = tmp_path / "my_documents"
     foreign.mkdir()
     (foreign / "thesis.tex").write_text("precious")
     with pytest.raises(InputError, match="not a PBSS run folder"):
-        pipeline.run_pipeline(load_config(None, small(box_obj)), out=foreign, cache_dir=cache_dir, force=True)
+        stages.run_pipeline(load_config(None, small(box_obj)), out=foreign, cache_dir=cache_dir, force=True)
     assert (foreign / "thesis.tex").read_text() == "precious"

@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ class Recorder:
         self.total = total
         return self
 
-    def update(self, done: float, *, info: str = "") -> None:
+    def update(self, done: float, *, info: str = "", counts: Mapping[str, int] | None = None) -> None:
         self.events.append(("update", done))
 
     def close(self) -> None:
@@ -114,7 +115,7 @@ def test_an_empty_numba_cache_reads_as_not_compiled(tmp_path: Path) -> None:
 def test_run_pipeline_reports_every_stage_and_prints_nothing(tmp_path: Path, cache_dir: Path,
                                                              capfd: pytest.CaptureFixture[str]) -> None:
     from pbss_engine.config import load_config
-    from pbss_engine.pipeline import run_pipeline
+    from pbss_engine.orchestration.stages import run_pipeline
 
     box = tmp_path / "progress_box.obj"
     trimesh.creation.box((0.041, 0.03, 0.05)).export(box)  # a size no other test decomposes

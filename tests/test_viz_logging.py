@@ -35,7 +35,7 @@ def build_runs(base: Path) -> dict[str, Path]:
     import trimesh
 
     from pbss_engine.config import load_config
-    from pbss_engine.pipeline import run_pipeline
+    from pbss_engine.orchestration.stages import run_pipeline
     from pbss_engine.store import load_trajectories, save_trajectories
 
     mesh = base / "box.obj"
@@ -227,7 +227,8 @@ def _static_text(path: Path, entity: str) -> list[str]:
 def test_observers_log_a_run_as_it_goes(tmp_path: Path, viz_runs: dict[str, Path]) -> None:
     from mcap.reader import make_reader
 
-    from pbss_engine.pipeline import FanoutObserver, load_run, run_pipeline
+    from pbss_engine.orchestration.stages import run_pipeline
+    from pbss_engine.pipeline import FanoutObserver, load_run
     from pbss_viz.mcap_log import McapObserver
     from pbss_viz.rerun_log import RerunObserver
 

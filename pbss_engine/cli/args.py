@@ -110,6 +110,23 @@ def mjcf_arg(name: str | None) -> str | None:
     return str(Path(name).absolute()) if name and is_mjcf_path(name) else name
 
 
+def deprecated_where(args: argparse.Namespace) -> list[str]:
+    """``pbss run``'s old flags of where trials run, folded into ``--executor`` and ``--workers``
+    (``args`` updated); one note a deprecated flag, for the command to show."""
+    notes = []
+    if getattr(args, "backend", None) is not None:
+        notes.append(f"--backend is deprecated: use --executor {args.backend}")
+        if getattr(args, "executor", None) is None:
+            args.executor = args.backend
+    if getattr(args, "mode", None) in ("hst", "hmt"):
+        notes.append("--mode hst is deprecated: use --workers 1" if args.mode == "hst"
+                     else "--mode hmt is deprecated: it is the default, drop it")
+    if getattr(args, "executor", None) == "local":
+        args.executor = "threads"
+        notes.append("--executor local is deprecated: use --executor threads (the same)")
+    return notes
+
+
 def run_config(args: argparse.Namespace) -> Any:
     """The :class:`~pbss_engine.config.RunConfig` of a command: ``--config`` (or the defaults) with
     the command line's flags applied (absent flags leave the file's values)."""
@@ -131,7 +148,7 @@ def run_config(args: argparse.Namespace) -> Any:
         "seed": getattr(args, "seed", None),
         "workers": getattr(args, "workers", None),
         "mode": getattr(args, "mode", None),
-        "backend": getattr(args, "backend", None),
+        "backend": getattr(args, "executor", None) if "backend" in args else None,  # pbss run: where trials run
         "physics_backend": getattr(args, "physics", None),
         "max_candidates": getattr(args, "max_candidates", None),
         "trial.gravity": getattr(args, "gravity", None),

@@ -17,6 +17,7 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from typing import IO, Any
 
 from pbss_engine.progress import NULL_TASK, Task
@@ -59,7 +60,7 @@ class _BarTask:
             with self._lock:
                 self._bar.refresh()
 
-    def update(self, done: float, *, info: str = "") -> None:
+    def update(self, done: float, *, info: str = "", counts: Mapping[str, int] | None = None) -> None:
         with self._lock:
             if info:
                 self._bar.set_postfix_str(info, refresh=False)
@@ -107,7 +108,7 @@ class _LineTask:
                     self.last = time.monotonic()
                     self._print(self._status())
 
-    def update(self, done: float, *, info: str = "") -> None:
+    def update(self, done: float, *, info: str = "", counts: Mapping[str, int] | None = None) -> None:
         with self._lock:
             self.done = done
             self.info = info or self.info

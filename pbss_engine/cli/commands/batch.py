@@ -7,12 +7,9 @@ import argparse
 import json
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pbss_engine.cli import args as cli_args
-
-if TYPE_CHECKING:
-    from pbss_engine.batch import BatchProgress
 
 
 def add_command(sub: Any) -> None:
@@ -30,8 +27,10 @@ def add_command(sub: Any) -> None:
     cli_args.add_gripper(p)
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="dataset folder: one folder per object + dataset.json (required)")
-    p.add_argument("--executor", choices=get_args(ExecutorName), default="local",
-                   help="local: this machine's cores; ray: a Ray cluster (needs the ray extra) (default: local)")
+    p.add_argument("--executor", choices=[*get_args(ExecutorName), "local"], default="threads",
+                   help="where the work runs: threads (this machine: trials on native threads beside processes "
+                        "preparing objects), processes (trials in worker processes of one thread each), ray (a "
+                        "Ray cluster, needs the ray extra); local: deprecated name of threads (default: threads)")
     p.add_argument("--address", default=None,
                    help="Ray cluster address, e.g. 10.0.0.1:6379 (default: start a local Ray)")
     p.add_argument("--workers", type=int, default=0, metavar="N",
@@ -54,11 +53,6 @@ def add_command(sub: Any) -> None:
     p.set_defaults(handler=cmd_batch)
 
 
-def _progress_info(p: BatchProgress) -> str:
-    fails = f", failures {len(p.failures)}: {', '.join(sorted(p.failures))}" if p.failures else ""
-    return f"{p.trials} trials, {p.trials_per_s:.1f}/s{fails}"
-
-
 def cmd_batch(args: argparse.Namespace) -> int:
     from pbss_engine.batch import (
         INDEX,
@@ -68,9 +62,9 @@ def cmd_batch(args: argparse.Namespace) -> int:
         run_batch,
         unit_decisions,
     )
-    from pbss_engine.executors import make_executor
-    from pbss_engine.progress import task
+    from pbss_engine.orchestration.executors import make_executor
 
+    notes = cli_args.deprecated_where(args)
     base = cli_args.run_config(args)
     if args.chunk is not None:
         base = replace(base, chunk_size=args.chunk)
@@ -93,10 +87,10 @@ def cmd_batch(args: argparse.Namespace) -> int:
     executor = make_executor(args.executor, address=args.address, workers=args.workers,
                              prepare_workers=args.prepare_workers)
     reporter = cli_args.reporter(args)
-    with task(reporter, f"batch of {len(items)} objects ({executor.name})", total=len(items), unit="objects") as shown:
-        summary = run_batch(base, items, out=args.out, executor=executor, cache_dir=args.cache, force=args.force,
-                            table_format=args.table,
-                            progress=lambda p: shown.update(p.objects_done, info=_progress_info(p)))
+    for line in notes:
+        reporter.note(line)
+    summary = run_batch(base, items, out=args.out, executor=executor, cache_dir=args.cache, force=args.force,
+                        table_format=args.table, reporter=reporter)
     done = [o for o in summary.objects if o.status is ObjectState.DONE]
     if args.json:
         print(json.dumps({"objects": [o.to_json() for o in summary.objects], "trials": summary.trials,

@@ -26,7 +26,7 @@ def add_command(sub: Any) -> None:
 def cmd_demo(args: argparse.Namespace, commands: Collection[str] = ()) -> int:
     from pbss_engine.config import load_config
     from pbss_engine.demo import demo_object
-    from pbss_engine.pipeline import run_pipeline
+    from pbss_engine.orchestration.stages import run_pipeline
 
     path = demo_object(args.out)
     cfg = load_config(None, {"object": str(path), "gripper": args.gripper, "max_candidates": 400})

@@ -27,15 +27,20 @@ def add_command(sub: Any, plugins: list[ModuleType]) -> None:
     cli_args.add_cache(p)
     cli_args.add_config(p)
     cli_args.add_sampler(p)
+    p.add_argument("--executor", choices=get_args(Backend), default=None,
+                   help="where the trials run: threads (this process, mujoco.rollout's native threads), "
+                        "processes (worker processes of one thread each) or ray (Ray workers: a local Ray, "
+                        f"or --address; needs the ray extra) (default: {RunConfig.backend})")
+    p.add_argument("--address", default=None,
+                   help="with --executor ray: the Ray cluster's address, e.g. 10.0.0.1:6379 (default: start a local Ray)")
     p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="simulation threads (or processes with --backend processes); 0 = every core "
+                   help="simulation threads, processes or Ray CPUs (as --executor says); 0 = every core "
                         f"(default: {RunConfig.workers})")
     p.add_argument("--mode", choices=get_args(RunMode), default=None,
-                   help="hst: one simulation thread; hmt: many; interactive: live in the browser "
-                        f"(needs the viz extra) (default: {RunConfig.mode})")
-    p.add_argument("--backend", choices=get_args(Backend), default=None,
-                   help="threads: mujoco.rollout's native threads; processes: one process per worker "
-                        f"(default: {RunConfig.backend})")
+                   help="interactive: live in the browser (needs the viz extra); hst and hmt are deprecated "
+                        f"(hst: --workers 1, hmt: the default) (default: {RunConfig.mode})")
+    p.add_argument("--backend", choices=[b for b in get_args(Backend) if b != "ray"], default=None,
+                   help=f"deprecated: the old name of --executor (default: {RunConfig.backend})")
     p.add_argument("--physics", choices=get_args(PhysicsBackendName), default=None,
                    help="physics engine that steps the trials: mujoco (MuJoCo's C engine) or warp (MuJoCo Warp, "
                         "needs pip install 'pbss[warp]'; a CUDA GPU, else slowly the CPU) (default: mujoco)")
@@ -51,8 +56,11 @@ def add_command(sub: Any, plugins: list[ModuleType]) -> None:
 
 
 def cmd_run(args: argparse.Namespace, plugins: list[ModuleType], commands: Collection[str] = ()) -> int:
-    from pbss_engine.pipeline import FanoutObserver, default_out, finished_run, load_inputs, run_pipeline
+    from pbss_engine.orchestration.executors import executor_for
+    from pbss_engine.orchestration.stages import run_pipeline
+    from pbss_engine.pipeline import FanoutObserver, default_out, finished_run, load_inputs
 
+    notes = cli_args.deprecated_where(args)
     cfg = cli_args.run_config(args)
     if cfg.mode == "interactive":
         for plugin in plugins:
@@ -70,11 +78,13 @@ def cmd_run(args: argparse.Namespace, plugins: list[ModuleType], commands: Colle
             print_outputs(out, args, plugins, commands)
             return 0
     reporter = cli_args.reporter(args)
+    for line in notes:
+        reporter.note(line)
     observers = [o for p in plugins if hasattr(p, "make_observer") for o in [p.make_observer(args, cfg, reporter)]
                  if o is not None]
     observer = FanoutObserver(observers) if observers else None
     summary = run_pipeline(cfg, out=out, cache_dir=args.cache, observer=observer, reporter=reporter,
-                           force=args.force, inputs=inputs)
+                           force=args.force, inputs=inputs, executor=executor_for(cfg, address=args.address))
     c = summary.counts
     t = summary.timings
     print(
