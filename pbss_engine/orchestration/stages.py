@@ -5,7 +5,7 @@ progress shown stage by stage) and hands the object to :func:`drive`, the same l
 ``pbss batch`` (:func:`pbss_engine.batch.run_batch`) runs its objects through. An object's trials
 are simulated in *units* of at most ``chunk_size`` candidates (and at most one simulation batch,
 ``trial.batch_size`` trials): each unit is a work unit of the executor, a resumable part of the run
-folder (``parts/part_<k>.npz``, saved as it comes in, in candidate order), and a step of progress
+folder (``parts/chunk_<k>.npz``, saved as it comes in, in candidate order), and a step of progress
 and of cancelling. When every unit is in, :meth:`ObjectRun.finish` confirms the discovered grasps
 (through the same executor), scores every candidate and writes the run folder.
 """
@@ -52,9 +52,11 @@ from pbss_engine.trial import Trajectory
 
 @dataclass(frozen=True)
 class Unit:
-    """A work unit: candidates of one object still to simulate, ``index`` in candidate order."""
+    """A work unit: candidates of one object still to simulate, the ``index``-th unit to do, saved as
+    ``parts/<part>.npz`` (``chunk_<k>``: the k-th ``unit_size`` candidates of the object)."""
 
     index: int
+    part: str
     candidates: list[Candidate]
 
 
@@ -111,7 +113,7 @@ class ObjectRun:
         self.outstanding = 0
         self.planned: list[Unit] = []  # the units :meth:`start` found to do, until a driver takes them
         self.by_id: dict[str, Candidate] = {}
-        self._waiting: dict[int, list[Trajectory]] = {}
+        self._waiting: dict[int, tuple[Unit, list[Trajectory]]] = {}
         self._next = 0
 
     def claim(self) -> RunFolder:
@@ -145,7 +147,7 @@ class ObjectRun:
         for k in range(0, len(cands), size):
             todo = [c for c in cands[k : k + size] if c.id not in done]
             if todo:
-                units.append(Unit(len(units), todo))
+                units.append(Unit(len(units), f"chunk_{k // size:05d}", todo))
         self.outstanding = len(units)
         self.planned = units
         return units
@@ -155,13 +157,13 @@ class ObjectRun:
         with their candidates' results (empty unless scoring)."""
         assert self.folder is not None
         self.sim_s += seconds
-        self._waiting[unit.index] = trajs
+        self._waiting[unit.index] = (unit, trajs)
         out = []
         while self._next in self._waiting:
-            ready = self._waiting.pop(self._next)
+            done, ready = self._waiting.pop(self._next)
             self._next += 1
             self.outstanding -= 1
-            self.folder.save_part(ready)
+            self.folder.save_part(ready, self._free(done.part))
             self.trajectories.extend(ready)
             results: list[CandidateResult] = []
             if self._score:
@@ -171,6 +173,15 @@ class ObjectRun:
                     self.counts[r.outcome.value] += 1
             out.append((ready, results))
         return out
+
+    def _free(self, part: str) -> str:
+        """``part``, or ``part_<n>`` where a part of that name holds other trials (a run resumed
+        with another chunk_size, or by an older version that named its parts otherwise)."""
+        name, n = part, 0
+        while (self.out / "parts" / f"{name}.npz").exists():
+            n += 1
+            name = f"{part}_{n}"
+        return name
 
     def finish(self, executor: Executor, *, reporter: Reporter | None = None) -> tuple[RunSummary, list[CandidateResult]]:
         """Confirm the discovered grasps on ``executor``, score every candidate, write the folder."""
