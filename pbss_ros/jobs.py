@@ -41,15 +41,17 @@ Feedback = Callable[[str, int, int, dict[str, int], str], None]
 
 
 class _TrialsFeedback:
-    def __init__(self, send: Feedback, what: str, total: float | None) -> None:
-        self.send, self.what, self.total = send, what, int(total or 0)
+    def __init__(self, owner: FeedbackReporter, what: str, total: float | None) -> None:
+        self.owner, self.what = owner, what
+        owner.trials = (0, int(total or 0), {})
         self.started = False
 
     def update(self, done: float, *, info: str = "", counts: Mapping[str, int] | None = None) -> None:
+        self.owner.trials = (int(done), self.owner.trials[1], dict(counts or {}))
         if not self.started:  # the first update only says where the task starts (a resumed run's trials)
             self.started = True
             return
-        self.send("simulating", int(done), self.total, dict(counts or {}), self.what)
+        self.owner.send("simulating", *self.owner.trials, self.what)
 
     def close(self) -> None:
         return
@@ -58,18 +60,19 @@ class _TrialsFeedback:
 class FeedbackReporter:
     """A job's progress as action feedback: the :class:`~pbss_engine.progress.Reporter` a job runs
     with. Each stage's start is one ``preparing`` message (``finishing`` after the simulation), the
-    simulation (the task counting ``trials``) one ``simulating`` message after every unit, with the
-    outcome counts so far."""
+    simulation (the task counting ``trials``) one ``simulating`` message after every unit; every
+    message carries the trials done so far, of how many, and their outcome counts."""
 
     def __init__(self, send: Feedback) -> None:
         self.send = send
+        self.trials: tuple[int, int, dict[str, int]] = (0, 0, {})
         self._simulated = False
 
     def task(self, what: str, *, total: float | None = None, unit: str = "") -> Task:
         if unit == "trials":
             self._simulated = True
-            return _TrialsFeedback(self.send, what, total)
-        self.send("finishing" if self._simulated else "preparing", 0, 0, {}, what)
+            return _TrialsFeedback(self, what, total)
+        self.send("finishing" if self._simulated else "preparing", *self.trials, what)
         return NULL_TASK
 
     def note(self, text: str) -> None:
