@@ -1,0 +1,133 @@
+"""One orchestration path: a run is a batch of one, every executor gives the same run, executors own
+their trial runners (no module-level state), a dead worker fails its unit only, and the old flags
+of where trials run still work with a note."""
+
+from __future__ import annotations
+
+import ast
+import json
+import multiprocessing
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import trimesh
+
+from pbss_engine import batch
+from pbss_engine.cli import _plugins, build_parser
+from pbss_engine.cli.args import deprecated_where, run_config
+from pbss_engine.config import load_config
+from pbss_engine.orchestration.executors import ProcessExecutor, SimScene, WorkerDied, make_executor
+from pbss_engine.orchestration.stages import run_pipeline, unit_size
+from pbss_engine.pipeline import load_run
+from pbss_engine.store import load_trajectories
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = {"gripper": "franka_hand", "max_candidates": 12, "sampler.num_samples": 50, "trial.batch_size": 8,
+         "chunk_size": 3}
+
+
+@pytest.fixture(scope="module")
+def box(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    p = tmp_path_factory.mktemp("obj") / "box.obj"
+    trimesh.creation.box((0.04, 0.03, 0.05)).export(p)
+    return p
+
+
+@pytest.fixture(scope="module")
+def threads_run(box: Path, cache_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "box"
+    run_pipeline(load_config(None, {**SMALL, "object": str(box), "workers": 2}), out=out, cache_dir=cache_dir)
+    return out
+
+
+def _same_run(a: Path, b: Path) -> None:
+    for name in ("grasps.xml", "grasps.npz", "grasps.h5", "results.json", "candidates.json", "confirmations.json"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    ta, tb = load_trajectories(a / "trajectories.npz"), load_trajectories(b / "trajectories.npz")
+    assert [(t.candidate_id, t.gravity_id, t.poses.tobytes()) for t in ta] == \
+           [(t.candidate_id, t.gravity_id, t.poses.tobytes()) for t in tb]
+
+
+def test_a_run_is_a_batch_of_one(threads_run: Path, box: Path, cache_dir: Path, tmp_path: Path) -> None:
+    """``pbss batch`` on one object writes the folder ``pbss run`` writes, byte for byte."""
+    items = batch.collect_objects([box])
+    summary = batch.run_batch(load_config(None, SMALL), items, out=tmp_path / "ds",
+                              executor=make_executor("threads", workers=2), cache_dir=cache_dir)
+    assert [o.name for o in summary.objects] == ["box"] and not summary.failures
+    _same_run(threads_run, tmp_path / "ds" / "box")
+    assert json.loads((tmp_path / "ds" / "dataset.json").read_text())["executor"] == "local"  # as datasets record it
+
+
+def test_processes_run_equals_threads_and_its_units_are_parts(threads_run: Path, box: Path, cache_dir: Path,
+                                                               tmp_path: Path) -> None:
+    cfg = load_config(None, {**SMALL, "object": str(box), "backend": "processes", "workers": 2})
+    assert unit_size(cfg) == 3  # chunk_size, under a simulation batch of 8 trials
+    run_pipeline(cfg, out=tmp_path / "proc", cache_dir=cache_dir)
+    _same_run(threads_run, tmp_path / "proc")
+    assert load_run(tmp_path / "proc").run["machine"]["workers"] == 2
+
+
+def test_a_single_run_on_ray_equals_threads(threads_run: Path, box: Path, cache_dir: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    cfg = load_config(None, {**SMALL, "object": str(box), "backend": "ray", "workers": 2})
+    run_pipeline(cfg, out=tmp_path / "ray", cache_dir=cache_dir)
+    _same_run(threads_run, tmp_path / "ray")
+
+
+def test_no_module_holds_runners_or_pools() -> None:
+    """Runner caches, runners and worker pools belong to an executor instance, never to a module."""
+    owned = {"RunnerCache", "TrialRunner", "ProcessPoolExecutor", "ThreadPoolExecutor", "_WorkerPool"}
+    found = []
+    for path in sorted((ROOT / "pbss_engine").rglob("*.py")):
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.Assign | ast.AnnAssign) and isinstance(node.value, ast.Call):
+                f = node.value.func
+                name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
+                if name in owned:
+                    found.append(f"{path.relative_to(ROOT)}:{node.lineno} {name}()")
+    assert not found, "module-level state: " + ", ".join(found)
+
+
+def test_a_dead_worker_fails_its_unit_and_the_next_unit_runs(threads_run: Path) -> None:
+    run = load_run(threads_run)
+    scene = SimScene(str(run.scene_xml), run.config.trial)
+    ex = ProcessExecutor(workers=1)
+    try:
+        first = ex.submit_chunk(scene, run.candidates[:1]).result(timeout=300)[0]
+        assert len(first) == 1
+        (worker,) = [p for p in multiprocessing.active_children() if p.name == "pbss-worker-0"]
+        slow = ex.submit_chunk(scene, run.candidates * 20)
+        time.sleep(1.0)
+        assert worker.pid is not None
+        os.kill(worker.pid, signal.SIGKILL)
+        with pytest.raises(WorkerDied, match="ended"):
+            slow.result(timeout=300)
+        again = ex.submit_chunk(scene, run.candidates[:1]).result(timeout=300)[0]
+        assert again[0].poses.tobytes() == first[0].poses.tobytes()
+    finally:
+        ex.close()
+
+
+@pytest.mark.parametrize(("argv", "backend", "mode", "note"), [
+    (["--executor", "processes"], "processes", "hmt", None),
+    (["--backend", "processes"], "processes", "hmt", "--backend is deprecated: use --executor processes"),
+    (["--mode", "hst"], "threads", "hst", "--mode hst is deprecated: use --workers 1"),
+    ([], "threads", "hmt", None),
+])
+def test_old_flags_of_where_trials_run_still_work(argv: list[str], backend: str, mode: str, note: str | None,
+                                                   box: Path) -> None:
+    args = build_parser(_plugins()).parse_args(["run", str(box), *argv])
+    notes = deprecated_where(args)
+    cfg = run_config(args)
+    assert (cfg.backend, cfg.mode) == (backend, mode)
+    assert notes == ([note] if note else [])
+
+
+def test_batch_executor_local_is_threads(box: Path) -> None:
+    args = build_parser(_plugins()).parse_args(["batch", str(box), "--out", "x", "--executor", "local"])
+    assert deprecated_where(args) == ["--executor local is deprecated: use --executor threads (the same)"]
+    assert args.executor == "threads"
+    assert run_config(args).backend == "threads"  # a batch's own flag: the objects' configs keep their default
