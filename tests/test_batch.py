@@ -190,7 +190,7 @@ def test_sigkilled_batch_resumes_to_the_same_dataset(tmp_path: Path, cache_dir: 
     deadline = time.monotonic() + 300
     try:  # kill it once some chunks of an object are saved and before the batch ends
         while time.monotonic() < deadline and proc.poll() is None:
-            if len(list(cut.glob("*/parts/chunk_*.npz"))) >= 3:
+            if len(list(cut.glob("*/parts/part_*.npz"))) >= 3:
                 break
             time.sleep(0.02)
         assert proc.poll() is None, "the batch ended before it could be killed: make it longer"
@@ -198,7 +198,7 @@ def test_sigkilled_batch_resumes_to_the_same_dataset(tmp_path: Path, cache_dir: 
     finally:
         proc.wait(timeout=60)
     assert not (cut / "dataset.json").exists()
-    saved = {p.name for p in cut.glob("*/parts/chunk_*.npz")}
+    saved = {p.name for p in cut.glob("*/parts/part_*.npz")}
     assert saved
     leftovers = [p for p in cut.rglob("*") if p.is_file() and p.name.endswith(".tmp")]
     for p in leftovers:  # a write cut by the kill leaves only a hidden temporary, never a half file

@@ -100,7 +100,7 @@ def test_resume_after_interruption(box_obj: Path, cache_dir: Path, tmp_path: Pat
 
     with pytest.raises(KeyboardInterrupt):
         stages.run_pipeline(cfg, out=out, cache_dir=cache_dir, reporter=ProgressReporter(stop_after_two))
-    assert list((out / "parts").glob("chunk_*.npz"))
+    assert list((out / "parts").glob("part_*.npz"))
     assert not (out / "run.json").exists()
     summary = stages.run_pipeline(cfg, out=out, cache_dir=cache_dir)
     assert summary.resumed_candidates >= 4
@@ -143,7 +143,7 @@ def test_cancel_keeps_finished_batches_and_resumes(backend: str, box_obj: Path, 
         stages.run_pipeline(cfg, out=out, cache_dir=cache_dir, reporter=ProgressReporter(cancel_at_first_batch),
                             cancel=cancel)
     assert seen == [4]  # no batch after the cancel
-    saved = [t for p in sorted((out / "parts").glob("chunk_*.npz")) for t in load_trajectories(p)]
+    saved = [t for p in sorted((out / "parts").glob("part_*.npz")) for t in load_trajectories(p)]
     assert len(saved) == 4 and not (out / "run.json").exists()
     summary = stages.run_pipeline(cfg, out=out, cache_dir=cache_dir)
     assert summary.resumed_candidates == 4 and summary.trials == 10
@@ -160,7 +160,7 @@ def test_cancel_before_simulation_writes_no_trial(box_obj: Path, cache_dir: Path
     out = tmp_path / "early"
     with pytest.raises(Cancelled, match="after 0 of 10 trials"):
         stages.run_pipeline(load_config(None, small(box_obj)), out=out, cache_dir=cache_dir, cancel=cancel)
-    assert not list((out / "parts").glob("chunk_*.npz")) and not (out / "run.json").exists()
+    assert not list((out / "parts").glob("part_*.npz")) and not (out / "run.json").exists()
 
 
 

@@ -5,7 +5,7 @@ progress shown stage by stage) and hands the object to :func:`drive`, the same l
 ``pbss batch`` (:func:`pbss_engine.batch.run_batch`) runs its objects through. An object's trials
 are simulated in *units* of at most ``chunk_size`` candidates (and at most one simulation batch,
 ``trial.batch_size`` trials): each unit is a work unit of the executor, a resumable part of the run
-folder (``parts/chunk_<k>.npz``, saved as it comes in, in candidate order), and a step of progress
+folder (``parts/part_<k>.npz``, saved as it comes in, in candidate order), and a step of progress
 and of cancelling. When every unit is in, :meth:`ObjectRun.finish` confirms the discovered grasps
 (through the same executor), scores every candidate and writes the run folder.
 """
@@ -53,7 +53,7 @@ from pbss_engine.trial import Trajectory
 @dataclass(frozen=True)
 class Unit:
     """A work unit: candidates of one object still to simulate, the ``index``-th unit to do, saved as
-    ``parts/<part>.npz`` (``chunk_<k>``: the k-th ``unit_size`` candidates of the object)."""
+    ``parts/<part>.npz`` (``part_<k>``: the k-th ``unit_size`` candidates of the object)."""
 
     index: int
     part: str
@@ -147,7 +147,7 @@ class ObjectRun:
         for k in range(0, len(cands), size):
             todo = [c for c in cands[k : k + size] if c.id not in done]
             if todo:
-                units.append(Unit(len(units), f"chunk_{k // size:05d}", todo))
+                units.append(Unit(len(units), f"part_{k // size:05d}", todo))
         self.outstanding = len(units)
         self.planned = units
         return units
@@ -175,8 +175,8 @@ class ObjectRun:
         return out
 
     def _free(self, part: str) -> str:
-        """``part``, or ``part_<n>`` where a part of that name holds other trials (a run resumed
-        with another chunk_size, or by an older version that named its parts otherwise)."""
+        """``part``, or ``part_<n>`` where a part of that name exists already: it holds other
+        trials (a run resumed with another chunk_size), which are never overwritten."""
         name, n = part, 0
         while (self.out / "parts" / f"{name}.npz").exists():
             n += 1
