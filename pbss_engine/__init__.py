@@ -13,7 +13,8 @@ The Python API (``pbss_engine.api``, documented in docs/api.md)::
 The other names below are the stages, for scripts that need one of them alone. Stages, one module each: ``mesh`` (load, units, repair, CoACD), ``gripper`` (registry, import),
 ``sampling`` (GPD-style candidates), ``scene`` (MjSpec → MjModel), ``trial`` (simulation →
 trajectories), ``metric`` (trajectories → scores and outcomes), ``export`` (XML and npz),
-``pipeline`` (the whole run), ``evaluate`` (the paper's metrics), ``frames`` / ``interchange`` /
+``pipeline`` (a run's records and folder), ``orchestration`` (where trials run; the one path of
+a run and a batch), ``evaluate`` (the paper's metrics), ``frames`` / ``interchange`` /
 ``validate`` (other tools' grasp files, ``pbss validate`` and ``pbss export``).
 """
 
