@@ -1,4 +1,5 @@
-"""``pbss run``: mesh → candidates → scene → trials → scores → dataset, with timings and resume.
+"""The stages of ``pbss run`` (mesh → candidates → scene → trials → scores → dataset) and the run
+folder, with timings and resume; :mod:`pbss_engine.orchestration` runs them, for one object or many.
 
 A run folder holds ``run.json`` (config in force, versions, timings, counts), ``candidates.json``,
 ``trajectories.npz`` (every trial), ``results.json`` (every candidate's scores and outcome),
