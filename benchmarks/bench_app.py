@@ -46,7 +46,8 @@ def make_run(base: Path, trials: int, seed: int = 0) -> Path:
     from pbss_engine.io.run_record import is_finished, read_run_record, write_run_record
     from pbss_engine.io.trajectories import load_trajectories, save_trajectories
     from pbss_engine.metric import MetricConfig
-    from pbss_engine.pipeline import run_pipeline, score_candidates
+    from pbss_engine.orchestration.stages import run_pipeline
+    from pbss_engine.pipeline import score_candidates
 
     small = base / "small"
     if not (small / "run.json").is_file():

@@ -50,7 +50,8 @@ from pbss_engine.mesh import (  # noqa: E402
     effective_decomposition,
     load_mesh,
 )
-from pbss_engine.pipeline import run_candidates, score_candidates, simulate  # noqa: E402
+from pbss_engine.orchestration.executors import simulate  # noqa: E402
+from pbss_engine.pipeline import run_candidates, score_candidates  # noqa: E402
 from pbss_engine.scene import prepare_scene  # noqa: E402
 
 EGAD = (ROOT / "../shared/data/egad_eval").resolve()
@@ -155,7 +156,7 @@ def main() -> int:
                     continue
                 cfg = setting(n)
                 scene = prepare_scene(obj, gripper, physics=base.physics, decomposition=cfg, cache_dir=cache)
-                trajs = simulate(scene, cands, base.trial, workers=2)
+                trajs = simulate(scene.xml_path, cands, base.trial, workers=2)
                 res = {r.candidate_id: r for r in score_candidates(cands, trajs, base.metric)}
                 labels[o, n] = [res[c.id].outcome.value for c in cands]
                 if args.robust_grasps:

@@ -22,13 +22,13 @@ from pathlib import Path
 from pbss_engine.config import load_config
 from pbss_engine.demo import real_mug_mesh
 from pbss_engine.metric import Outcome
+from pbss_engine.orchestration.executors import simulate
+from pbss_engine.orchestration.stages import run_pipeline
 from pbss_engine.pipeline import (
     confirm,
     confirmation_candidates,
     load_run,
-    run_pipeline,
     score_candidates,
-    simulate,
 )
 from pbss_engine.scene import load_scene
 
@@ -66,14 +66,14 @@ def main() -> int:
     cands = [c for c in run.candidates if c.id in ids]
     long_trial = replace(cfg.trial, fall_distance=1.0)
     scene = load_scene(run.scene_xml)
-    trajs = simulate(scene, cands, long_trial, workers=2)
+    trajs = simulate(scene.xml_path, cands, long_trial, workers=2)
     again = score_candidates(cands, trajs, cfg.metric)
     print(f"{len(held_falls)} falls with both fingers touching ({collections.Counter(r.reason for r in held_falls)}), "
           "without the 4 cm stop: " + ", ".join(f"{k} {v}" for k, v in
           sorted(collections.Counter(f"{r.outcome.value}/{r.reason or '-'}" for r in again).items())))
     settled = [r for r in again if r.outcome is Outcome.DISCOVERED]
     if settled:
-        ctrajs = simulate(scene, confirmation_candidates(settled, cands), cfg.trial, workers=2)
+        ctrajs = simulate(scene.xml_path, confirmation_candidates(settled, cands), cfg.trial, workers=2)
         c2 = confirm(settled, cands, confirmation_candidates(settled, cands), ctrajs, cfg.metric)
         ok = sum(c.confirmed for c in c2.values())
         print(f"settled pivots confirmed: {ok} of {len(settled)} ({100 * ok / len(settled):.0f} %)")

@@ -15,6 +15,9 @@ The other names below are the stages, for scripts that need one of them alone. S
 trajectories), ``metric`` (trajectories → scores and outcomes), ``io`` (every file a run reads
 and writes, one module per format: candidates, trajectories, results, grasps, confirmations, run
 record), ``pipeline`` (the whole run), ``evaluate`` (the paper's metrics), ``frames`` / ``interchange`` /
+trajectories), ``metric`` (trajectories → scores and outcomes), ``export`` (XML and npz),
+``pipeline`` (a run's records and folder), ``orchestration`` (where trials run; the one path of
+a run and a batch), ``evaluate`` (the paper's metrics), ``frames`` / ``interchange`` /
 ``validate`` (other tools' grasp files, ``pbss validate`` and ``pbss export``).
 """
 
@@ -43,9 +46,11 @@ _LAZY = {
     "BatchItem": "pbss_engine.batch",
     "collect_objects": "pbss_engine.batch",
     "run_batch": "pbss_engine.batch",
-    "LocalExecutor": "pbss_engine.executors",
-    "RayExecutor": "pbss_engine.executors",
-    "make_executor": "pbss_engine.executors",
+    "LocalExecutor": "pbss_engine.orchestration.executors",
+    "ThreadExecutor": "pbss_engine.orchestration.executors",
+    "ProcessExecutor": "pbss_engine.orchestration.executors",
+    "RayExecutor": "pbss_engine.orchestration.executors",
+    "make_executor": "pbss_engine.orchestration.executors",
     "read_grasps_h5": "pbss_engine.io.grasps",
     "write_grasps_h5": "pbss_engine.io.grasps",
     "ExternalGrasps": "pbss_engine.interchange",
@@ -63,7 +68,7 @@ _LAZY = {
     "RunObserver": "pbss_engine.pipeline",
     "load_run": "pbss_engine.pipeline",
     "rescore_run": "pbss_engine.pipeline",
-    "run_pipeline": "pbss_engine.pipeline",
+    "run_pipeline": "pbss_engine.orchestration.stages",
     "score_candidates": "pbss_engine.pipeline",
     "Candidate": "pbss_engine.sampling",
     "ConfigError": "pbss_engine.errors",
@@ -145,7 +150,9 @@ __all__ = [
     "collect_objects",
     "run_batch",
     "LocalExecutor",
+    "ProcessExecutor",
     "RayExecutor",
+    "ThreadExecutor",
     "make_executor",
     "read_grasps_h5",
     "write_grasps_h5",

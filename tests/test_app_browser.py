@@ -445,7 +445,7 @@ def test_extra_metrics_are_generic_columns(browser: object, tmp_path: Path, cach
     import trimesh
 
     from pbss_engine.config import load_config
-    from pbss_engine.pipeline import run_pipeline
+    from pbss_engine.orchestration.stages import run_pipeline
 
     mesh = tmp_path / "box.obj"
     trimesh.creation.box((0.04, 0.03, 0.05)).export(mesh)
