@@ -45,6 +45,9 @@ class RunConfig:
     out: str = ""
     max_candidates: int = 0  # 0 = all; otherwise a seeded random subset of this size
     chunk_size: int = 64  # candidates per resumable part (and per `pbss batch` work unit)
+    # stop each trial once its label is decided under `metric` (trial.stop_when_decided follows it):
+    # 31 % fewer physics steps, 99.9 % of labels as with full trials (docs/benchmarks.md, "Trials")
+    early_stop: bool = True
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
@@ -55,6 +58,9 @@ class RunConfig:
         _check_run(self)
         if self.sampler.seed != self.seed:  # one seed: the sampler draws with the run's, and says so
             object.__setattr__(self, "sampler", dataclasses.replace(self.sampler, seed=self.seed))
+        decide = self.metric if self.early_stop else None  # trials stop under the thresholds that label them
+        if self.trial.stop_when_decided != decide:
+            object.__setattr__(self, "trial", dataclasses.replace(self.trial, stop_when_decided=decide))
 
     def to_json(self) -> dict[str, Any]:
         return to_jsonable(self)  # type: ignore[no-any-return]

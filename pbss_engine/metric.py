@@ -191,6 +191,45 @@ def score_poses(poses: np.ndarray, fell: bool, cfg: MetricConfig, *, unstable: b
     return Score(s, st, sr, tm, rm, s2, outcome)
 
 
+def decided(poses: np.ndarray, nrecord: int, cfg: MetricConfig, *, quiet_from: int) -> np.ndarray:
+    """(n,) bool: whether trials that recorded ``poses`` (n, r, 7) so far, of ``nrecord`` records in all,
+    need no more simulation to be labelled (``TrialConfig.stop_when_decided``).
+
+    Decided *not kept*: even if every later interval stood still, neither the whole recording nor
+    its second half could reach ``threshold`` / ``discovered_threshold`` (later intervals only add
+    movement to the means, so this bound is exact; the trial is labelled bad where it might have
+    fallen later). Decided *good*: from interval ``quiet_from`` on (the end of the lift: the load
+    is constant from there), the score so far is good and stays good if every remaining interval
+    moves as much as the last one did. Scoring the cut recording (:func:`score_poses`) gives the
+    label; the scores are means over the recorded intervals.
+    """
+    n, r = poses.shape[:2]
+    k = r - 1  # intervals recorded
+    total = nrecord - 1
+    if k < 1 or k >= total:
+        return np.zeros(n, bool)
+    dp = np.linalg.norm(np.diff(poses[:, :, :3], axis=1), axis=2)  # (n, k)
+    q = poses[:, :, 3:7]
+    dr = 1.0 - np.sum(q[:, 1:] * q[:, :-1], axis=2) ** 2
+
+    def score(tm: np.ndarray, rm: np.ndarray) -> np.ndarray:
+        return np.asarray(cfg.w_t * np.maximum(0.0, 1.0 - tm / cfg.pos_th) + cfg.w_r * np.maximum(0.0, 1.0 - rm / cfg.rot_th))
+
+    half = total // 2  # score_poses's second half starts at record (nrecord - 1) // 2
+    best = score(dp.sum(1) / total, dr.sum(1) / total)
+    if k > half:
+        best_half = score(dp[:, half:].sum(1) / (total - half), dr[:, half:].sum(1) / (total - half))
+    else:
+        best_half = np.ones(n)
+    lost = (best < cfg.threshold) & (best_half < cfg.discovered_threshold)
+    if k < quiet_from:
+        return np.asarray(lost)
+    rest = total - k
+    now = score(dp.mean(1), dr.mean(1))
+    later = score((dp.sum(1) + rest * dp[:, -1]) / total, (dr.sum(1) + rest * dr[:, -1]) / total)
+    return np.asarray(lost | ((now >= cfg.threshold) & (later >= cfg.threshold)))
+
+
 def worst(scores: list[Score]) -> int:
     """Index of the worst of a candidate's per-gravity scores (outcome rank, then score)."""
     return min(range(len(scores)), key=lambda i: (OUTCOME_RANK[scores[i].outcome], scores[i].score))

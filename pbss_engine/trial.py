@@ -6,7 +6,9 @@ fingers close (inner: open) for ``close_steps``; the weld is released and the gr
 ``lift_height`` over ``lift_steps`` (minimum-jerk profile), then holds for ``hold_steps``.
 From the release on, every ``record_every`` steps the object's pose in ``g_ref`` and the
 per-finger contacts are recorded; a trial stops early once the object has moved
-``fall_distance`` away from where it was released (a fall).
+``fall_distance`` away from where it was released (a fall), and, with ``stop_when_decided`` (a
+run's default), once its label is decided (:func:`pbss_engine.metric.decided`: it can no longer
+be kept, or it is good and still after the lift).
 
 A whole trial is an open-loop control sequence (ctrl, equality activation, mocap pose)
 (:mod:`pbss_engine.sim.protocol`), so every batch of trials is stepped by a simulator backend
@@ -37,6 +39,7 @@ import mujoco
 import numpy as np
 
 from pbss_engine.errors import ConfigError
+from pbss_engine.metric import MetricConfig, decided
 from pbss_engine.scene import Scene, SceneIds, load_scene
 from pbss_engine.sim.backends import make_simulator
 from pbss_engine.sim.interface import (
@@ -96,6 +99,10 @@ class TrialConfig:
     shake_steps: int = 0
     shake_amplitude: float = 0.01  # m
     shake_hz: float = 4.0
+    # stop each trial once its label is decided under these thresholds (metric.decided: it can no
+    # longer be kept, or it is good and still after the lift); None runs every trial to the end.
+    # RunConfig sets it to its metric unless early_stop is off (benchmarks/bench_trials.py)
+    stop_when_decided: MetricConfig | None = None
 
     def __post_init__(self) -> None:
         for name in ("close_steps", "lift_steps", "hold_steps", "record_every", "qpos_every", "batch_size"):
@@ -134,6 +141,20 @@ class TrialConfig:
     def nrecord(self) -> int:
         return 1 + (self.lift_steps + self.hold_steps + self.shake_steps) // self.record_every
 
+    @property
+    def quiet_from(self) -> int:
+        """The record interval from which a still, good trial may stop (metric.decided): the end
+        of the lift; never before a shake (the tug is what it tests)."""
+        if self.shake_steps:
+            return self.nrecord
+        return -(-self.lift_steps // self.record_every)
+
+    def decided(self, poses: np.ndarray) -> np.ndarray:
+        """(n,) bool: which of the trials that recorded ``poses`` (n, r, 7) so far may stop."""
+        if self.stop_when_decided is None:
+            return np.zeros(len(poses), bool)
+        return decided(poses, self.nrecord, self.stop_when_decided, quiet_from=self.quiet_from)
+
 
 @dataclass(frozen=True)
 class Trajectory:
@@ -143,7 +164,9 @@ class Trajectory:
     times: (n,) sim time [s] of each pose. contacts: (n, 3) contact counts with the left finger,
     right finger and palm; forces: (n, 3) total normal force [N] on each.
     qpos: (k, nq) float32 full model state every ``qpos_every`` steps from the start, for replay.
-    fell: the trial ended early: the object fell, or the simulation went unstable.
+    fell: the trial ended early: the object fell, or the simulation went unstable (a trial that
+    stopped because its label was decided, ``TrialConfig.stop_when_decided``, has ``fell`` unset
+    and ``steps`` below the protocol's).
     unstable: why the simulation went bad ("" when it did not); the trial ended at its last good
     record, so an unstable trial always has ``fell`` set too (readers that do not know about
     instability score it a fall, never a good grasp).
@@ -251,6 +274,7 @@ class TrialRunner:
         nrec_done = np.zeros(n, int)
         steps_done = np.zeros(n, int)
         alive = np.ones(n, bool)
+        stopped = np.zeros(n, bool)  # decided before the end (TrialConfig.stop_when_decided): not a fall
         unstable = [""] * n
         bounds = proto.chunk_bounds()
         release = None
@@ -283,6 +307,10 @@ class TrialRunner:
                 release = poses[:, 0, :3].copy()
             moved = np.linalg.norm(poses[idx, rec, :3] - release[idx], axis=1)
             alive[idx[moved > c.fall_distance]] = False
+            if c.stop_when_decided is not None and idx.size:  # every live trial has recorded as much
+                ended = c.decided(poses[idx, : int(rec[0]) + 1]) & (moved <= c.fall_distance)
+                stopped[idx[ended]] = True
+                alive[idx[ended]] = False
         dt = self.model.opt.timestep
         times = (c.close_steps + np.arange(nrec) * c.record_every) * dt
         out = []
@@ -300,7 +328,7 @@ class TrialRunner:
                     forces=forces[i, :r_i].copy(),
                     qpos=qpos[i, :kq].copy(),
                     qpos_times=np.arange(kq) * c.qpos_every * dt,
-                    fell=bool(not alive[i]),
+                    fell=bool(not alive[i] and not stopped[i]),
                     steps=int(steps_done[i]),
                     unstable=unstable[i],
                 )
@@ -378,6 +406,8 @@ class TrialRunner:
                 d.qacc_warmstart[:] = 0.0  # as every rollout chunk starts
                 if np.linalg.norm(p[:3] - release) > c.fall_distance:
                     fell = True
+                    break
+                if c.decided(np.array(poses)[None])[0]:
                     break
         if unstable:  # the chunk that went bad is dropped, as in the batched path
             fell, step = True, chunk_start

@@ -62,3 +62,33 @@ def test_config_errors_name_the_field() -> None:
         MetricConfig(w_t=0.6, w_r=0.6)
     with pytest.raises(ConfigError, match="discovered_threshold"):
         MetricConfig(threshold=0.9, discovered_threshold=0.8)
+
+
+def _walk(steps_m: list[float]) -> np.ndarray:
+    """(1, n, 7) poses moving ``steps_m`` [m] along X per interval, not turning."""
+    x = np.concatenate([[0.0], np.cumsum(steps_m)])
+    return np.array([[[v, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0] for v in x]])
+
+
+def test_decided_good_only_when_still_after_the_lift() -> None:
+    from pbss_engine.metric import decided
+
+    cfg = MetricConfig()
+    assert not decided(_walk([0.0] * 3), 9, cfg, quiet_from=4)[0]  # still, but the lift is not over
+    assert decided(_walk([0.0] * 4), 9, cfg, quiet_from=4)[0]
+    # good so far (mean 0.125 mm: S 0.94) but the last interval's 0.5 mm, kept up, would end at S 0.84
+    assert not decided(_walk([0.0, 0.0, 0.0, 0.0005]), 9, cfg, quiet_from=4)[0]
+    assert not decided(_walk([0.0] * 8), 9, cfg, quiet_from=4)[0]  # the end: nothing left to save
+
+
+def test_decided_lost_is_exact() -> None:
+    """Not kept whatever comes: 3 mm in the first interval caps the score at 0.5 + 0.5·(1 − 3/8),
+    but the second half may still settle (discovered) until it has moved too."""
+    from pbss_engine.metric import decided, score_poses
+
+    cfg = MetricConfig()
+    assert not decided(_walk([0.003] + [0.0] * 3), 9, cfg, quiet_from=99)[0]
+    moving = [0.003, 0.0, 0.0, 0.0, 0.002]
+    assert decided(_walk(moving), 9, cfg, quiet_from=99)[0]
+    for rest in ([0.0] * 3, [0.001] * 3):  # however it continues, it is not kept
+        assert not score_poses(_walk(moving + rest)[0], False, cfg).outcome.kept

@@ -97,3 +97,33 @@ def test_trial_config_errors() -> None:
     with pytest.raises(ConfigError, match="gravity"):
         TrialConfig(gravity=((0.0, 0.0, 0.0),))
     assert replace(TrialConfig(), hold_steps=300).nstep == 600
+
+
+def test_decided_trials_stop_with_the_label_of_the_whole_trial(franka_box) -> None:  # type: ignore[no-untyped-def]
+    """stop_when_decided: a still, good grasp stops at the end of the lift, a grasp that slides
+    out stops as a fall as before; what was recorded is the full trial's prefix, bit for bit, and
+    the Python reference stops at the same record."""
+    full_cfg = TrialConfig()
+    stop_cfg = replace(full_cfg, stop_when_decided=MetricConfig())
+    cs = [cand("good"), cand("b", (0.0, 0.004, 0.005), axis_angle_quat([0, 0, 1], 0.3)), cand("low", (0.0, 0.0, -0.06))]
+    full = TrialRunner(franka_box, full_cfg).run(cs)
+    runner = TrialRunner(franka_box, stop_cfg)
+    cut = runner.run(cs)
+    good = cut[0]
+    assert not good.fell and good.steps == full_cfg.close_steps + full_cfg.lift_steps < full_cfg.nstep
+    for f, c, cd in zip(full, cut, cs, strict=True):
+        r = len(c.poses)
+        np.testing.assert_array_equal(f.poses[:r], c.poses)
+        np.testing.assert_array_equal(f.qpos[: len(c.qpos)], c.qpos)
+        assert score_poses(c.poses, c.fell, MetricConfig()).outcome is score_poses(f.poses, f.fell, MetricConfig()).outcome
+        ref = runner.stepwise(cd)
+        assert (ref.steps, ref.fell) == (c.steps, c.fell)
+        np.testing.assert_array_equal(ref.poses, c.poses)
+    assert cut[2].fell and cut[2].steps == full[2].steps  # a fall is a fall
+
+
+def test_no_stop_before_a_shake() -> None:
+    cfg = TrialConfig(shake_steps=100, stop_when_decided=MetricConfig())
+    still = np.tile([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], (1, cfg.nrecord - 1, 1))
+    assert not cfg.decided(still)[0]
+    assert TrialConfig(stop_when_decided=MetricConfig()).decided(still[:, :6])[0]

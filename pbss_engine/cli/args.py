@@ -81,7 +81,7 @@ def add_sampler(p: argparse.ArgumentParser) -> None:
 
 
 def add_trial(p: argparse.ArgumentParser) -> None:
-    """--max-candidates and --gravity."""
+    """--max-candidates, --gravity and --no-early-stop."""
     from pbss_engine.trial import GRAVITY_SETS
 
     p.add_argument("--max-candidates", type=int, default=None, metavar="N",
@@ -89,6 +89,10 @@ def add_trial(p: argparse.ArgumentParser) -> None:
     sets = ", ".join(f"{k} ({len(v)} trial{'s' if len(v) > 1 else ''} per candidate)" for k, v in GRAVITY_SETS.items())
     p.add_argument("--gravity", default=None, metavar="SET",
                    help=f"gravity directions each candidate is tested under: {sets} (default: down)")
+    p.add_argument("--no-early-stop", dest="early_stop", action="store_false", default=None,
+                   help="simulate every trial for the whole protocol (1.0 s of physics) instead of stopping it once "
+                        "its label is decided (default: stop; re-scoring under other thresholds is then exact "
+                        "only with this flag)")
 
 
 def add_object_args(p: argparse.ArgumentParser, *, required: bool = True) -> None:
@@ -135,6 +139,7 @@ def run_config(args: argparse.Namespace) -> Any:
         "physics_backend": getattr(args, "physics", None),
         "max_candidates": getattr(args, "max_candidates", None),
         "trial.gravity": getattr(args, "gravity", None),
+        "early_stop": getattr(args, "early_stop", None),
         "out": str(args.out) if getattr(args, "out", None) else None,
     }
     return load_config(getattr(args, "config", None), over)
