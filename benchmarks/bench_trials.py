@@ -11,6 +11,12 @@ longer score good or discovered (the exact half of ``stop``: the steps it alone 
 
     python benchmarks/bench_trials.py [--objects A0 B2 C4 D1 E3 G2 G4] [--trials 150] [--workers 2]
                                       [--variants base hold150 ...]
+    python benchmarks/bench_trials.py --pipeline [--objects ...]
+
+``--pipeline`` instead runs every candidate of each object through ``run_pipeline`` twice, with
+``early_stop`` off (full trials, the protocol before it) and on, and prints the paper's time per
+valid grasp (sampling + scene − CoACD + simulation + confirmation, wall seconds / valid grasps),
+the CPU seconds per valid grasp (every thread) and how many candidates keep their outcome.
 """
 
 from __future__ import annotations
@@ -92,16 +98,74 @@ def simulate_variant(scene_xml: str, cands: list[Candidate], cfg: RunConfig, v: 
     return trajs, time.process_time() - c0, trial
 
 
+def pipeline_table(objects: list[str], workers: int) -> int:
+    import json
+    import tempfile
+
+    from pbss_engine.pipeline import run_stages
+    from pbss_engine.store import load_trajectories
+
+    work = Path(tempfile.mkdtemp(prefix="pbss_bench_trials_"))
+    cols = {False: "full trials", True: "early stop"}
+    tot: dict[bool, list[float]] = {k: [0.0, 0.0, 0.0, 0.0] for k in cols}  # pipeline s, CPU s, valid, steps
+    same = [0, 0]
+    lines = []
+    for o in objects:
+        res = {}
+        for stop in cols:
+            cfg = load_config(None, {"object": str(DATA / f"{o}.obj"), "gripper": "franka_hand", "fit_to_gripper": True,
+                                     "workers": workers, "early_stop": stop})
+            c0 = time.process_time()
+            summary, results = run_stages(cfg, out=work / f"{o}_{int(stop)}", force=True)
+            cpu_s = time.process_time() - c0
+            t = summary.timings
+            valid = summary.counts["good"] + (summary.confirmation or {}).get("confirmed", 0)
+            pipe = t["sampling"] + t["scene"] - t["decomposition"] + t["simulation"] + t["confirmation"]
+            rj = json.loads((work / f"{o}_{int(stop)}" / "run.json").read_text())
+            steps = sum(x.steps for x in load_trajectories(work / f"{o}_{int(stop)}" / "trajectories.npz", with_qpos=False))
+            res[stop] = ([r.outcome.value for r in results], valid, pipe, cpu_s, steps, rj["counts"])
+            for i, v in enumerate((pipe, cpu_s, valid, steps)):
+                tot[stop][i] += v
+        a, b = res[False][0], res[True][0]
+        same[0] += sum(x == y for x, y in zip(a, b, strict=True))
+        same[1] += len(a)
+        lines.append(f"{o:5s} {len(a):6d} " + " ".join(
+            f"{res[k][1]:6d} {res[k][2] / max(1, res[k][1]):8.4f} {res[k][3] / max(1, res[k][1]):8.4f} {res[k][4]:9d}" for k in cols)
+            + f" {np.mean(np.array(a) == np.array(b)):7.3f}")
+        print(f"{o} done", file=sys.stderr, flush=True)
+    print(f"run_pipeline on {', '.join(objects)} (franka_hand, fitted, CoACD cached), {workers} workers")
+    hdr = (f"{'obj':5s} {'cands':>6s} " + " ".join(f"{'valid':>6s} {'s/grasp':>8s} {'CPU/gr':>8s} {'steps':>9s}" for _ in cols)
+           + f" {'same':>7s}")
+    print(f"{'':12s} {'--- full trials (before) ---':>34s} {'--- early stop (after) ---':>34s}")
+    print(hdr)
+    print("-" * len(hdr))
+    for line in lines:
+        print(line)
+    print(f"{'all':5s} {same[1]:6d} " + " ".join(
+        f"{int(tot[k][2]):6d} {tot[k][0] / tot[k][2]:8.4f} {tot[k][1] / tot[k][2]:8.4f} {int(tot[k][3]):9d}" for k in cols)
+        + f" {same[0] / same[1]:7.3f}")
+    print("s/grasp: the paper's Table 1 time (wall) per valid grasp; CPU/gr: the process's CPU seconds (every thread, "
+          "export included) per valid grasp; same: candidates with the same outcome")
+    ratio = (tot[True][0] / tot[True][2]) / (tot[False][0] / tot[False][2])
+    print(f"early stop / full trials: time per valid grasp {ratio:.2f}x, CPU per valid grasp "
+          f"{(tot[True][1] / tot[True][2]) / (tot[False][1] / tot[False][2]):.2f}x, steps {tot[True][3] / tot[False][3]:.2f}x")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--objects", nargs="*", default=list(OBJECTS), help="EGAD objects (default: the paper table's)")
     ap.add_argument("--trials", type=int, default=150, help="candidates per object, a seeded subset (default 150)")
     ap.add_argument("--workers", type=int, default=2, help="rollout threads (default 2)")
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), help=f"among {' '.join(VARIANTS)}")
+    ap.add_argument("--pipeline", action="store_true",
+                    help="whole runs, early stop off and on: time per valid grasp and label agreement (default: off)")
     args = ap.parse_args()
     if not DATA.is_dir():
         print(f"EGAD meshes not found at {DATA.resolve()}: this benchmark needs ../shared/data/egad_eval", file=sys.stderr)
         return 2
+    if args.pipeline:
+        return pipeline_table(args.objects, args.workers)
     unknown = [v for v in args.variants if v not in VARIANTS]
     if unknown:
         print(f"unknown variants {unknown}: choose among {' '.join(VARIANTS)}", file=sys.stderr)
