@@ -20,6 +20,7 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 from pbss_engine.errors import ConfigError
 from pbss_engine.mesh import BODIES_POLICIES, BodiesPolicy, DecompositionConfig
 from pbss_engine.metric import MetricConfig
+from pbss_engine.prefilter import PrefilterConfig
 from pbss_engine.sampling import SamplerConfig
 from pbss_engine.scene import PhysicsConfig
 from pbss_engine.trial import GRAVITY_SETS, TrialConfig
@@ -49,6 +50,8 @@ class RunConfig:
     # 31 % fewer physics steps, 99.9 % of labels as with full trials (docs/benchmarks.md, "Trials")
     early_stop: bool = True
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    # candidates predicted to fail, set aside before physics (off: pbss_engine/prefilter.py, docs/benchmarks.md)
+    prefilter: PrefilterConfig = field(default_factory=PrefilterConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)

@@ -40,6 +40,7 @@ from pbss_engine.mesh import (
     mass_trust,
 )
 from pbss_engine.metric import Explanation, MetricConfig, Outcome, Score, explain, score_poses, worst
+from pbss_engine.prefilter import object_physics, reason_kind, split
 from pbss_engine.progress import Reporter, task
 from pbss_engine.sampling import Candidate, load_candidates, sample_candidates, save_candidates
 from pbss_engine.scene import PhysicsConfig, Scene, load_scene, prepare_scene
@@ -472,7 +473,9 @@ class Prepared:
     scene_xml: str  # the cached scene MJCF, on the machine that prepared it
     scene: dict[str, Any]  # hulls, mass_kg, cached, decomposition_seconds, decomposition_cached
     scene_files: dict[str, bytes] = field(repr=False)
-    timings: dict[str, float] = field(default_factory=dict)  # sampling, scene, decomposition
+    timings: dict[str, float] = field(default_factory=dict)  # sampling, scene, decomposition, prefilter
+    # sampled candidates the pre-filter set aside (cfg.prefilter), each with its reason: never simulated
+    prefiltered: tuple[tuple[Candidate, str], ...] = ()
 
 
 def prepare(cfg: RunConfig, *, cache_dir: Path | None = None,
@@ -523,6 +526,13 @@ def _prepare(cfg: RunConfig, cache_dir: Path | None, inputs: tuple[Gripper, Obje
                           reporter=reporter)
     timings["scene"] = time.perf_counter() - t0
     timings["decomposition"] = 0.0 if scene.decomposition_cached else scene.decomposition_seconds
+    prefiltered: list[tuple[Candidate, str]] = []
+    if cfg.prefilter.enabled and given is None:  # given candidates (pbss validate) are all simulated
+        t0 = time.perf_counter()
+        phys = object_physics(scene.model, friction=cfg.physics.object_friction, torsional=cfg.physics.torsional_friction,
+                              force=gripper.force_n, gravity=cfg.trial.gravity, g=cfg.trial.gravity_magnitude)
+        candidates, prefiltered = split(candidates, obj.mesh, gripper.geometry, phys, cfg.prefilter, seed=cfg.seed)
+        timings["prefilter"] = time.perf_counter() - t0
     folder = Path(scene.xml_path).parent
     files = {p.name: p.read_bytes() for p in sorted(folder.iterdir())
              if p.is_file() and not p.name.startswith(".") and p.suffix != ".lock"}
@@ -540,6 +550,7 @@ def _prepare(cfg: RunConfig, cache_dir: Path | None, inputs: tuple[Gripper, Obje
                "decomposition_cached": scene.decomposition_cached},
         scene_files=files,
         timings=timings,
+        prefiltered=tuple(prefiltered),
     )
     return prep, scene
 
@@ -578,6 +589,9 @@ class RunFolder:
         atomic_write_bytes(out / "parts" / "progress.json", json.dumps({"config_digest": self.digest}).encode())
         save_candidates(out / "candidates.json", list(prep.candidates), object_path=prep.obj["path"],
                         gripper_name=prep.gripper["name"], scale=prep.obj["scale"])
+        if prep.prefiltered:  # `pbss validate prefiltered.json` simulates them
+            save_candidates(out / "prefiltered.json", [c for c, _ in prep.prefiltered], object_path=prep.obj["path"],
+                            gripper_name=prep.gripper["name"], scale=prep.obj["scale"])
         # the run carries its own copy of the scene, so it replays after the cache is cleared or moved
         for name, data in prep.scene_files.items():
             atomic_write_bytes(out / "scene" / name, data)
@@ -637,6 +651,9 @@ class RunFolder:
         write_grasps_xml(out / "grasps.xml", gs)
         write_grasps_npz(out / "grasps.npz", gs)
         rejected, reasons = rejected_attempts(results, confirmed)
+        for c, why in prep.prefiltered:  # predicted failures, not simulated ones: their own kind, score 0
+            rejected.append(Grasp(c.id, "prefiltered", c.mode, 0.0, c.width, c.object_in_gripper))
+            reasons.append(f"predicted: {why}")
         write_grasps_h5(out / "grasps.h5", gs, rejected=rejected, reasons=reasons,
                         contacts=row_contacts([*gs.grasps, *rejected], results, confirmed),
                         obj=self._h5_object(prep), gripper=self._h5_gripper(prep))
@@ -648,7 +665,7 @@ class RunFolder:
         valid = counts["good"] + confirmation["confirmed"]
         # the paper's Table 1: from sampling start to the end of validation, per grasp above threshold
         pipeline_time = (timings["sampling"] + timings["scene"] - timings["decomposition"] + timings["simulation"]
-                         + timings["confirmation"])
+                         + timings["confirmation"] + timings.get("prefilter", 0.0))
         timings["per_valid_grasp"] = pipeline_time / valid if valid else float("nan")
         scene_info = {"xml": "scene/scene.xml", "cache_xml": prep.scene_xml, **prep.scene}
         run_json = {
@@ -664,6 +681,7 @@ class RunFolder:
             "confirmation": confirmation,
             "candidates": len(prep.candidates),
             "candidates_by_mode": {m: sum(c.mode == m for c in prep.candidates) for m in ("outer", "inner")},
+            "prefilter": prefilter_summary(prep),
             "trials": len(trajectories),
             "grasps": len(gs.grasps),
             "resumed_candidates": resumed,
@@ -689,6 +707,18 @@ class RunFolder:
         # ACRONYM's configuration is the open finger joint state; ours is each finger's travel at the start
         return {"type": g["name"], "configuration": np.array([g["max_opening_m"] / 2.0]),
                 "max_opening": float(g["max_opening_m"]), "force": float(g["force_n"]), "source": g["source"]}
+
+
+def prefilter_summary(prep: Prepared) -> dict[str, Any]:
+    """run.json's ``prefilter``: whether it ran, how many sampled candidates it set aside and why
+    (the text of each reason before its numbers); they are in ``prefiltered.json``."""
+    by: dict[str, int] = {}
+    for _, why in prep.prefiltered:
+        by[reason_kind(why)] = by.get(reason_kind(why), 0) + 1
+    out: dict[str, Any] = {"enabled": prep.cfg.prefilter.enabled, "rejected": len(prep.prefiltered), "by_reason": by}
+    if prep.prefiltered:
+        out["file"] = "prefiltered.json"
+    return out
 
 
 def rejected_attempts(results: Sequence[CandidateResult],

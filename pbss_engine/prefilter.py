@@ -148,13 +148,34 @@ def screen(candidates: Sequence[Candidate], points: np.ndarray, hand: HandGeomet
     return out
 
 
-def reason_counts(screened: Sequence[Screened]) -> dict[str, int]:
-    """Rejections per kind of reason (the text before the numbers)."""
-    counts: dict[str, int] = {}
-    for s in screened:
+def reason_kind(reason: str) -> str:
+    """A rejection's kind, its reason without the numbers: ``pivot``, ``pad spread``, ``no pad contact``."""
+    for kind in ("pivot", "pad spread", "no pad contact"):
+        if reason.startswith(kind):
+            return kind
+    return reason
+
+
+def object_physics(model: Any, *, friction: float, torsional: float, force: float,
+                   gravity: Sequence[Sequence[float]], g: float = 9.81) -> ObjectPhysics:
+    """:class:`ObjectPhysics` from a scene's ``MjModel`` (the object body's mass and centre of
+    mass, which is in the mesh frame) and the run's friction, force and gravity directions."""
+    b = model.body("object").id
+    com = model.body_ipos[b]
+    return ObjectPhysics(com=(float(com[0]), float(com[1]), float(com[2])), mass=float(model.body_mass[b]),
+                         friction=float(friction), torsional=float(torsional), force=float(force),
+                         gravity=tuple((float(x[0]), float(x[1]), float(x[2])) for x in gravity), g=float(g))
+
+
+def split(candidates: Sequence[Candidate], mesh: trimesh.Trimesh, hand: HandGeometry, phys: ObjectPhysics,
+          cfg: PrefilterConfig, *, seed: int = 0) -> tuple[list[Candidate], list[tuple[Candidate, str]]]:
+    """The candidates to simulate (in order) and the rejected ones with their reasons."""
+    points, _ = surface_samples(mesh, cfg.points, seed=seed)
+    kept: list[Candidate] = []
+    rejected: list[tuple[Candidate, str]] = []
+    for c, s in zip(candidates, screen(candidates, points, hand, phys, cfg), strict=True):
         if s.rejected:
-            kind = s.reason.split(" ")[0] if not s.reason.startswith("pad spread") else "pad spread"
-            if s.reason == "no pad contact":
-                kind = s.reason
-            counts[kind] = counts.get(kind, 0) + 1
-    return counts
+            rejected.append((c, s.reason))
+        else:
+            kept.append(c)
+    return kept, rejected

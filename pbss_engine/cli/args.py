@@ -93,6 +93,10 @@ def add_trial(p: argparse.ArgumentParser) -> None:
                    help="simulate every trial for the whole protocol (1.0 s of physics) instead of stopping it once "
                         "its label is decided (default: stop; re-scoring under other thresholds is then exact "
                         "only with this flag)")
+    p.add_argument("--prefilter", dest="prefilter", action="store_true", default=None,
+                   help="set aside candidates whose pads touch a point or an edge (RMS contact spread below "
+                        "prefilter.min_spread, default 1.5 mm) or whose weight turns them about the closing axis "
+                        "(prefilter.max_pivot); they are recorded, not simulated (default: off)")
 
 
 def add_object_args(p: argparse.ArgumentParser, *, required: bool = True) -> None:
@@ -140,6 +144,7 @@ def run_config(args: argparse.Namespace) -> Any:
         "max_candidates": getattr(args, "max_candidates", None),
         "trial.gravity": getattr(args, "gravity", None),
         "early_stop": getattr(args, "early_stop", None),
+        "prefilter.enabled": getattr(args, "prefilter", None),
         "out": str(args.out) if getattr(args, "out", None) else None,
     }
     return load_config(getattr(args, "config", None), over)
