@@ -11,11 +11,13 @@ nearest to that pad along the closing axis Y, within ``contact_tol``, are where 
   centroid (worst gravity direction), over the friction-limited torque of both pads
   (``2 · force · (torsional + friction · spread)``).
 
-A candidate is rejected when ``pivot > max_pivot`` or ``spread < min_spread``. Rejections are
+A candidate is rejected when ``spread < min_spread`` or (with ``max_pivot`` > 0) ``pivot > max_pivot``. Rejections are
 predicted failures, not simulated ones: a run records them (``prefiltered.json``, run.json's
 ``prefilter`` section, and ``grasps.h5`` rows of kind ``prefiltered``, label 0), and
 ``pbss validate prefiltered.json`` simulates them when the prediction itself is in question.
-Measured against full physics in docs/benchmarks.md ("Pre-filter"); off by default.
+Measured against full physics in docs/benchmarks.md ("Pre-filter"): on EGAD's G-level objects
+``min_spread`` 1 mm sets aside 2.7 % of the valid grasps to lower the bad + fall share from 35.4 %
+to 33.5 % — far from the goal of halving it, so the pre-filter is off by default.
 """
 
 from __future__ import annotations
@@ -40,8 +42,10 @@ class PrefilterConfig:
     """Whether and how candidates are screened before physics (lengths in metres)."""
 
     enabled: bool = False
-    max_pivot: float = 0.004  # weight's torque about the closing axis / the pads' friction-limited torque
-    min_spread: float = 0.0015  # m: RMS spread of the smaller pad's contact points
+    # the weight's torque about the closing axis / the pads' friction-limited torque; 0: not used (the
+    # default: at any bound that sets bad trials aside it sets aside 4-6 times as many valid ones)
+    max_pivot: float = 0.0
+    min_spread: float = 0.001  # m: RMS spread of the smaller pad's contact points
     contact_tol: float = 0.001  # m: surface points this close to a pad's first contact touch it
     points: int = 20000  # surface samples of the mesh (seeded: the same candidates give the same answer)
 
@@ -140,7 +144,7 @@ def screen(candidates: Sequence[Candidate], points: np.ndarray, hand: HandGeomet
         capacity = capacity_per_m * (phys.torsional + phys.friction * spread)
         pivot = torque / capacity if capacity > 0 else math.inf
         reason = ""
-        if pivot > cfg.max_pivot:
+        if cfg.max_pivot > 0 and pivot > cfg.max_pivot:
             reason = f"pivot {pivot:.3g} > {cfg.max_pivot:g}"
         elif spread < cfg.min_spread:
             reason = f"pad spread {spread * 1000:.2f} mm < {cfg.min_spread * 1000:g} mm"

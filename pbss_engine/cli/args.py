@@ -94,9 +94,9 @@ def add_trial(p: argparse.ArgumentParser) -> None:
                         "its label is decided (default: stop; re-scoring under other thresholds is then exact "
                         "only with this flag)")
     p.add_argument("--prefilter", dest="prefilter", action="store_true", default=None,
-                   help="set aside candidates whose pads touch a point or an edge (RMS contact spread below "
-                        "prefilter.min_spread, default 1.5 mm) or whose weight turns them about the closing axis "
-                        "(prefilter.max_pivot); they are recorded, not simulated (default: off)")
+                   help="set aside candidates whose pads touch only a point (RMS contact spread below "
+                        "prefilter.min_spread, default 1 mm; prefilter.max_pivot > 0 also those whose weight would "
+                        "turn them about the closing axis); recorded as predicted failures, not simulated (default: off)")
 
 
 def add_object_args(p: argparse.ArgumentParser, *, required: bool = True) -> None:
