@@ -57,7 +57,9 @@ def main() -> int:
         if not mesh.exists():
             print(f"{mesh} not found: this benchmark needs ../shared/data/egad_eval", file=sys.stderr)
             return 2
-        cfg = load_config(None, {"object": str(mesh), "gripper": args.gripper, "fit_to_gripper": True})
+        # whole trials: a sweep of thresholds must not see trials cut under the default ones (early_stop)
+        cfg = load_config(None, {"object": str(mesh), "gripper": args.gripper, "fit_to_gripper": True,
+                                 "early_stop": False})
         gripper = load_gripper(cfg.gripper)
         obj = prepare_object(cfg, gripper)
         cands = sample_candidates(obj.mesh, gripper.geometry, cfg.sampler, rng=np.random.default_rng(0))

@@ -54,5 +54,9 @@ def cmd_rescore(args: argparse.Namespace) -> int:
     if conf["missing"]:
         print(f"{conf['missing']} discovered poses under these thresholds were never tried again, so they are not "
               "written as grasps: add --confirm to simulate their confirmation trials")
+    cut = sum(not t.fell and t.steps < run.config.trial.nstep for t in run.trajectories)
+    if cut and metric != run.config.metric:
+        print(f"{cut} trials of this run stopped once their label was decided under its own thresholds (early_stop): "
+              "under other thresholds their labels are approximate; run with --no-early-stop for threshold studies")
     print(f"-> {Path(args.run_dir) / 'rescored'}")
     return 0
