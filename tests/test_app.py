@@ -184,7 +184,8 @@ def test_replay_scene_and_trial(server: object) -> None:
     status, tr = call(server, f"/api/runs/box/replay?trial={key}")
     assert status == 200 and tr["key"] == key
     frames = tr["frames"]
-    assert len(frames) == 51 and {f["phase"] for f in frames} == {"close", "release", "lift", "hold"}  # type: ignore[union-attr]
+    # a still, good grasp stops once decided, at the end of the lift (early_stop): 300 steps, a frame every 10
+    assert len(frames) == 31 and {f["phase"] for f in frames} == {"close", "release", "lift"}  # type: ignore[union-attr]
     nb = len(sc["bodies"])  # type: ignore[arg-type]
     assert all(len(f["poses"]) == 7 * nb for f in frames)  # type: ignore[union-attr]
     held = frames[-1]  # type: ignore[index]
