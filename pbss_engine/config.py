@@ -47,7 +47,7 @@ class RunConfig:
     max_candidates: int = 0  # 0 = all; otherwise a seeded random subset of this size
     chunk_size: int = 64  # candidates per resumable part (and per `pbss batch` work unit)
     # stop each trial once its label is decided under `metric` (trial.stop_when_decided follows it):
-    # 31 % fewer physics steps, 99.9 % of labels as with full trials (docs/benchmarks.md, "Trials")
+    # on the paper table's EGAD set 0.67x the physics steps, 99.8 % of outcomes as with whole trials (docs/benchmarks.md)
     early_stop: bool = True
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     # candidates predicted to fail, set aside before physics (off: pbss_engine/prefilter.py, docs/benchmarks.md)
