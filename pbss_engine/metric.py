@@ -198,9 +198,9 @@ def decided(poses: np.ndarray, nrecord: int, cfg: MetricConfig, *, quiet_from: i
     Decided *not kept*: even if every later interval stood still, neither the whole recording nor
     its second half could reach ``threshold`` / ``discovered_threshold`` (later intervals only add
     movement to the means, so this bound is exact; the trial is labelled bad where it might have
-    fallen later). Decided *good*: from interval ``quiet_from`` on (the end of the lift: the load
-    is constant from there), the score so far is good and stays good if every remaining interval
-    moves as much as the last one did. Scoring the cut recording (:func:`score_poses`) gives the
+    fallen later). Decided *good*: from interval ``quiet_from`` on (the end of the lift's profile;
+    the hand's servo trails it by ~5 mm there, so this half is measured, not exact), the score so
+    far is good and stays good if every remaining interval moves as much as the last one did. Scoring the cut recording (:func:`score_poses`) gives the
     label; the scores are means over the recorded intervals.
     """
     n, r = poses.shape[:2]
