@@ -307,7 +307,8 @@ class TrialRunner:
                 release = poses[:, 0, :3].copy()
             moved = np.linalg.norm(poses[idx, rec, :3] - release[idx], axis=1)
             alive[idx[moved > c.fall_distance]] = False
-            if c.stop_when_decided is not None and idx.size:  # every live trial has recorded as much
+            if c.stop_when_decided is not None and idx.size:
+                assert (rec == rec[0]).all()  # the live trials of a batch record in step
                 ended = c.decided(poses[idx, : int(rec[0]) + 1]) & (moved <= c.fall_distance)
                 stopped[idx[ended]] = True
                 alive[idx[ended]] = False
