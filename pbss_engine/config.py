@@ -20,6 +20,7 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 from pbss_engine.errors import ConfigError
 from pbss_engine.mesh import BODIES_POLICIES, BodiesPolicy, DecompositionConfig
 from pbss_engine.metric import MetricConfig
+from pbss_engine.prefilter import PrefilterConfig
 from pbss_engine.sampling import SamplerConfig
 from pbss_engine.scene import PhysicsConfig
 from pbss_engine.trial import GRAVITY_SETS, TrialConfig
@@ -46,7 +47,13 @@ class RunConfig:
     out: str = ""
     max_candidates: int = 0  # 0 = all; otherwise a seeded random subset of this size
     chunk_size: int = 64  # candidates per resumable part (and per `pbss batch` work unit)
+    # stop each trial once its label is decided under `metric` (trial.stop_when_decided follows it):
+    # on the paper table's EGAD set 0.67x the physics steps, 99.8 % of outcomes as with whole trials
+    # (docs/benchmarks.md); off by default, so re-scoring under other thresholds stays exact
+    early_stop: bool = False
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    # candidates predicted to fail, set aside before physics (off: pbss_engine/prefilter.py, docs/benchmarks.md)
+    prefilter: PrefilterConfig = field(default_factory=PrefilterConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
@@ -56,6 +63,9 @@ class RunConfig:
         _check_run(self)
         if self.sampler.seed != self.seed:  # one seed: the sampler draws with the run's, and says so
             object.__setattr__(self, "sampler", dataclasses.replace(self.sampler, seed=self.seed))
+        decide = self.metric if self.early_stop else None  # trials stop under the thresholds that label them
+        if self.trial.stop_when_decided != decide:
+            object.__setattr__(self, "trial", dataclasses.replace(self.trial, stop_when_decided=decide))
 
     def to_json(self) -> dict[str, Any]:
         return to_jsonable(self)  # type: ignore[no-any-return]

@@ -81,6 +81,8 @@ def stepwise(
             if np.linalg.norm(p[:3] - release) > c.fall_distance:
                 fell = True
                 break
+            if c.decided(np.array(poses)[None])[0]:  # TrialConfig.stop_when_decided (early_stop)
+                break
     if unstable:  # the chunk that went bad is dropped, as in the batched path
         fell, step = True, chunk_start
         qpos = qpos[: chunk_start // c.qpos_every + 1]

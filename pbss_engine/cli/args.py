@@ -81,7 +81,7 @@ def add_sampler(p: argparse.ArgumentParser) -> None:
 
 
 def add_trial(p: argparse.ArgumentParser) -> None:
-    """--max-candidates and --gravity."""
+    """--max-candidates, --gravity and --early-stop."""
     from pbss_engine.trial import GRAVITY_SETS
 
     p.add_argument("--max-candidates", type=int, default=None, metavar="N",
@@ -89,6 +89,14 @@ def add_trial(p: argparse.ArgumentParser) -> None:
     sets = ", ".join(f"{k} ({len(v)} trial{'s' if len(v) > 1 else ''} per candidate)" for k, v in GRAVITY_SETS.items())
     p.add_argument("--gravity", default=None, metavar="SET",
                    help=f"gravity directions each candidate is tested under: {sets} (default: down)")
+    p.add_argument("--early-stop", dest="early_stop", action=argparse.BooleanOptionalAction, default=None,
+                   help="stop each trial once its label is decided under the run's thresholds, about 0.67x the "
+                        "physics (default: off, every trial runs the whole 1.0 s protocol, so re-scoring under "
+                        "other thresholds, `pbss rescore` and the app's sliders, stays exact)")
+    p.add_argument("--prefilter", dest="prefilter", action="store_true", default=None,
+                   help="set aside candidates whose pads touch only a point (RMS contact spread below "
+                        "prefilter.min_spread, default 1 mm; prefilter.max_pivot > 0 also those whose weight would "
+                        "turn them about the closing axis); recorded as predicted failures, not simulated (default: off)")
 
 
 def add_extra_metrics(p: argparse.ArgumentParser) -> None:
@@ -161,6 +169,8 @@ def run_config(args: argparse.Namespace) -> Any:
         "max_candidates": getattr(args, "max_candidates", None),
         "trial.gravity": getattr(args, "gravity", None),
         "metric.extra": getattr(args, "extra_metric", None),
+        "early_stop": getattr(args, "early_stop", None),
+        "prefilter.enabled": getattr(args, "prefilter", None),
         "out": str(args.out) if getattr(args, "out", None) else None,
     }
     return load_config(getattr(args, "config", None), over)

@@ -30,7 +30,7 @@ class GraspKind(str, enum.Enum):
     """What a row of a grasp file stands for (its ``kind``).
 
     grasps.xml and grasps.npz (the dataset) hold GOOD and DISCOVERED rows; grasps.h5 follows them
-    with the rejected attempts (every other kind but REFERENCE); an analytic reference set
+    with the rejected attempts (every other kind but REFERENCE; PREFILTERED rows only with the pre-filter); an analytic reference set
     (``pbss evaluate``'s ground truth) is all REFERENCE.
     """
 
@@ -42,6 +42,7 @@ class GraspKind(str, enum.Enum):
     FALL = "fall"
     UNSTABLE = "unstable"
     REFERENCE = "reference"  # an analytic reference grasp (eval_similarity)
+    PREFILTERED = "prefiltered"  # set aside by the pre-filter before physics: a predicted failure, never simulated
 
     def __str__(self) -> str:
         return self.value

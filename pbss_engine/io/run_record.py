@@ -147,6 +147,7 @@ class RunRecord:
     scene_cache_xml: str = ""  # the cache entry it was copied from, on the machine that ran it
     confirmation: dict[str, Any] = field(default_factory=dict)  # discovered, confirmed, unconfirmed(_by_reason)
     candidates_by_mode: dict[str, int] = field(default_factory=dict)
+    prefilter: dict[str, Any] | None = None  # the pre-filter's record (pipeline.prefilter_summary), when on
     resumed_candidates: int = 0
     timings_s: dict[str, float] = field(default_factory=dict)
     source: dict[str, Any] | None = None
@@ -175,6 +176,7 @@ class RunRecord:
             "confirmation": self.confirmation,
             "candidates": self.candidates,
             "candidates_by_mode": self.candidates_by_mode,
+            **({"prefilter": self.prefilter} if self.prefilter is not None else {}),
             "trials": self.trials,
             "grasps": self.grasps,
             "resumed_candidates": self.resumed_candidates,
@@ -204,6 +206,7 @@ class RunRecord:
             scene_cache_xml=str(scene.get("cache_xml", "")),
             confirmation=dict(d.get("confirmation", {})),
             candidates_by_mode={str(k): int(v) for k, v in d.get("candidates_by_mode", {}).items()},
+            prefilter=None if d.get("prefilter") is None else dict(d["prefilter"]),
             resumed_candidates=int(d.get("resumed_candidates", 0)),
             timings_s={str(k): float(v) for k, v in d.get("timings_s", {}).items()},
             source=None if d.get("source") is None else dict(d["source"]),
