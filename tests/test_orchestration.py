@@ -67,7 +67,7 @@ def test_processes_run_equals_threads_and_its_units_are_parts(threads_run: Path,
     assert unit_size(cfg) == 3  # chunk_size, under a simulation batch of 8 trials
     run_pipeline(cfg, out=tmp_path / "proc", cache_dir=cache_dir)
     _same_run(threads_run, tmp_path / "proc")
-    assert load_run(tmp_path / "proc").run["machine"]["workers"] == 2
+    assert load_run(tmp_path / "proc").run.machine.workers == 2
 
 
 def test_a_single_run_on_ray_equals_threads(threads_run: Path, box: Path, cache_dir: Path, tmp_path: Path) -> None:
