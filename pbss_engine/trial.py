@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from pbss_engine.errors import ConfigError
-from pbss_engine.metric import MetricConfig, decided
+from pbss_engine.metric.movement import MetricConfig, decided
 from pbss_engine.scene import Scene, SceneIds, load_scene
 from pbss_engine.sim.backends import make_simulator
 from pbss_engine.sim.interface import (

@@ -25,12 +25,26 @@ among the falls.
 from __future__ import annotations
 
 import enum
+import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from pbss_engine.errors import ConfigError
+
+NAME_RE = re.compile(r"^[a-z][a-z0-9_]{0,39}$")  # a metric's (and its fields') name
+
+
+def check_extra_names(names: Sequence[str]) -> None:
+    """``metric.extra``'s shape (MetricConfig checks it): distinct names; whether they are
+    registered is checked when a run resolves them (:func:`~pbss_engine.metric.registry.resolve_metrics`)."""
+    bad = [n for n in names if not isinstance(n, str) or not NAME_RE.match(n)]
+    if bad:
+        raise ConfigError(f"metric.extra names metrics, e.g. [\"hold_slip\"]; {bad[0]!r} is not a metric name")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"metric.extra lists a metric twice: {', '.join(names)}")
 
 
 class Outcome(enum.Enum):
@@ -65,8 +79,6 @@ class MetricConfig:
     extra: tuple[str, ...] = field(default=(), metadata={"omit_empty": True})
 
     def __post_init__(self) -> None:
-        from pbss_engine.metric.protocol import check_extra_names
-
         check_extra_names(self.extra)
         for name in ("pos_th", "rot_th", "w_t", "w_r", "threshold", "discovered_threshold"):
             if not np.isfinite(getattr(self, name)):

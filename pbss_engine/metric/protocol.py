@@ -17,7 +17,6 @@ docs/metrics.md shows a metric written in one file.
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -30,7 +29,6 @@ if TYPE_CHECKING:
     from pbss_engine.scene import PhysicsConfig
     from pbss_engine.trial import Trajectory, TrialConfig
 
-NAME_RE = re.compile(r"^[a-z][a-z0-9_]{0,39}$")
 # quality groups the grasp files already use (grasps/qualities/pbss, ACRONYM's .../flex)
 RESERVED_NAMES = frozenset({"pbss", "flex"})
 
@@ -76,16 +74,6 @@ class Metric(Protocol):
     def fields(self) -> tuple[MetricField, ...]: ...
 
     def compute(self, trajectory: Trajectory, context: MetricContext) -> Mapping[str, float | None]: ...
-
-
-def check_extra_names(names: Sequence[str]) -> None:
-    """``metric.extra``'s shape (MetricConfig checks it): distinct names; whether they are
-    registered is checked when a run resolves them (:func:`~pbss_engine.metric.registry.resolve_metrics`)."""
-    bad = [n for n in names if not isinstance(n, str) or not NAME_RE.match(n)]
-    if bad:
-        raise ConfigError(f"metric.extra names metrics, e.g. [\"hold_slip\"]; {bad[0]!r} is not a metric name")
-    if len(set(names)) != len(names):
-        raise ConfigError(f"metric.extra lists a metric twice: {', '.join(names)}")
 
 
 # -- what a run does with them ------------------------------------------------------------------------

@@ -11,7 +11,8 @@ from importlib.metadata import entry_points
 from typing import TYPE_CHECKING, Any
 
 from pbss_engine.errors import ConfigError
-from pbss_engine.metric.protocol import NAME_RE, RESERVED_NAMES, Metric, MetricContext, MetricField, MetricSet
+from pbss_engine.metric.movement import NAME_RE
+from pbss_engine.metric.protocol import RESERVED_NAMES, Metric, MetricContext, MetricField, MetricSet
 
 if TYPE_CHECKING:
     from pbss_engine.scene import PhysicsConfig
