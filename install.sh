@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs everything PBSS needs on a fresh Debian/Ubuntu machine:
 #   - system packages: EGL and OSMesa for offscreen MuJoCo rendering, Chromium for browser tests
-#   - PBSS itself (editable) with the inspector, menagerie, Ray, Parquet, ROS 2, MuJoCo Warp, mesh simplification and developer extras
+#   - PBSS itself (editable) with the inspector, menagerie, Ray, Parquet, ROS 2, MuJoCo Warp, mesh simplification, V-HACD and developer extras
 #     (warp: ~420 MB installed, ~30 s; its tests compile kernels only with PBSS_WARP_TESTS=1)
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -21,7 +21,7 @@ else
   echo "install.sh: no apt-get here; install EGL or OSMesa and Chromium with your package manager" >&2
 fi
 python3 -m pip install -q --upgrade pip
-EXTRAS="viz,menagerie,ray,parquet,warp,simplify,dev"
+EXTRAS="viz,menagerie,ray,parquet,warp,simplify,vhacd,dev"
 if [ "$(uname -sm)" = "Linux x86_64" ]; then
   EXTRAS="$EXTRAS,ros"  # ROS 2's wheels on PyPI are built for x86_64 Linux only
 else

@@ -72,6 +72,14 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "res20": {"resolution": 20},
     "conv.08": {"convex_ratio": 0.98, "threshold": 0.08},
     "conv.12": {"convex_ratio": 0.98, "threshold": 0.12},
+    "seed1": {"seed": 1},  # today's setting, another CoACD seed: the noise floor of label agreement
+    "seed2": {"seed": 2},
+    "vhacd": {"method": "vhacd", "max_convex_hull": 64},
+    "vh32": {"method": "vhacd", "max_convex_hull": 32},
+    "vh16": {"method": "vhacd", "max_convex_hull": 16},
+    "vh64e4": {"method": "vhacd", "max_convex_hull": 64, "vhacd_error": 4.0},
+    "vh400k": {"method": "vhacd", "max_convex_hull": 64, "vhacd_resolution": 400_000},
+    "vh.98": {"method": "vhacd", "max_convex_hull": 64, "convex_ratio": 0.98},
     "fast": {"convex_ratio": 0.98, "simplify_faces": 3000, "mcts_iterations": 50, "mcts_nodes": 10},
     "fast.08": {"convex_ratio": 0.98, "simplify_faces": 3000, "mcts_iterations": 50, "mcts_nodes": 10,
                 "threshold": 0.08},
@@ -142,6 +150,7 @@ def main() -> int:
         base = load_config(None, {"fit_to_gripper": True, "max_candidates": args.candidates})
         labels: dict[tuple[str, str], list[str]] = {}
         robust: dict[tuple[str, str], tuple[int, int]] = {}
+        sim_cpu: dict[tuple[str, str], float] = {}
         convex: dict[str, float] = {}
         for o in args.objects:
             obj = meshes[o]
@@ -150,12 +159,15 @@ def main() -> int:
             for n in names:
                 if same_as[o, n] != n:  # the same hulls as an earlier setting: the same labels
                     labels[o, n] = labels[o, same_as[o, n]]
+                    sim_cpu[o, n] = sim_cpu[o, same_as[o, n]]
                     if args.robust_grasps:
                         robust[o, n] = robust[o, same_as[o, n]]
                     continue
                 cfg = setting(n)
                 scene = prepare_scene(obj, gripper, physics=base.physics, decomposition=cfg, cache_dir=cache)
+                c0 = time.process_time()  # every thread of this process: the trials' CPU seconds
                 trajs = simulate(scene, cands, base.trial, workers=2)
+                sim_cpu[o, n] = time.process_time() - c0
                 res = {r.candidate_id: r for r in score_candidates(cands, trajs, base.metric)}
                 labels[o, n] = [res[c.id].outcome.value for c in cands]
                 if args.robust_grasps:
@@ -181,6 +193,9 @@ def main() -> int:
     line("CoACD cpu s, all", [f"{tot[n]:.1f}" for n in names])
     line("CoACD wall s, all", [f"{sum(dec[o, n][1] for o in objs):.1f}" for n in names])
     line("speed-up vs today", [f"{tot['today'] / max(tot[n], 1e-9):.2f}x" for n in names])
+    sim = {n: sum(sim_cpu[o, n] for o in objs) for n in names}
+    line("trials cpu s, all", [f"{sim[n]:.1f}" for n in names])
+    line("  vs today", [f"{sim['today'] / max(sim[n], 1e-9):.2f}x" for n in names])
     line("hulls per object", [f"{sum(dec[o, n][2] for o in objs) / len(objs):.1f}" for n in names])
     n_all = sum(len(labels[o, "today"]) for o in objs)
     agree = {n: sum(a == b for o in objs for a, b in zip(labels[o, n], labels[o, "today"], strict=True))

@@ -594,6 +594,12 @@ def mass_refusal(obj: ObjectMesh, fraction: float) -> str:
 # Convex decomposition
 
 
+DECOMPOSERS = ("coacd", "vhacd")
+_VHACD_FIELDS = ("method", "vhacd_resolution", "vhacd_error")
+_COACD_FIELDS = ("threshold", "preprocess_mode", "resolution", "preprocess_resolution", "mcts_nodes",
+                 "mcts_iterations", "mcts_max_depth", "seed")
+
+
 @dataclass(frozen=True)
 class DecompositionConfig:
     """CoACD parameters (see coacd.run_coacd); at most ``max_convex_hull`` hulls.
@@ -605,6 +611,11 @@ class DecompositionConfig:
     when it has more; ``convex_ratio`` > 0 skips CoACD for a watertight object whose volume is at
     least that fraction of its convex hull's (nearly convex: the hull, decimated to
     ``max_ch_vertex`` vertices when ``decimate``, is its one part).
+
+    ``method`` "vhacd" decomposes with V-HACD 4 (voxels; the optional ``vhacdx`` package) instead
+    of CoACD: ``vhacd_resolution`` voxels, split until a part's hull exceeds it by less than
+    ``vhacd_error`` percent of volume, at most ``max_convex_hull`` parts of ``max_ch_vertex``
+    vertices. CoACD's own options (threshold, MCTS, resolutions) then do not apply.
     """
 
     threshold: float = 0.05  # 0.08 + convex_ratio 0.98 is 1.5x faster, measured opt-in: docs/benchmarks.md
@@ -620,8 +631,18 @@ class DecompositionConfig:
     seed: int = 0
     simplify_faces: int = 0
     convex_ratio: float = 0.0
+    method: str = "coacd"
+    vhacd_resolution: int = 100_000
+    vhacd_error: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.method not in DECOMPOSERS:
+            raise ConfigError(f"decomposition.method must be one of {', '.join(DECOMPOSERS)}, got '{self.method}'")
+        if not 10_000 <= self.vhacd_resolution <= 64_000_000:
+            raise ConfigError(f"decomposition.vhacd_resolution must lie in [10000, 64000000] voxels, "
+                              f"got {self.vhacd_resolution}")
+        if not 0.001 <= self.vhacd_error <= 50.0:
+            raise ConfigError(f"decomposition.vhacd_error must lie in [0.001, 50] percent, got {self.vhacd_error}")
         if not 0.01 <= self.threshold <= 1.0:
             raise ConfigError(f"decomposition.threshold must lie in [0.01, 1], got {self.threshold}")
         if not 1 <= self.max_convex_hull <= 1000:
@@ -675,9 +696,18 @@ def effective_decomposition(obj: ObjectMesh, cfg: DecompositionConfig) -> Decomp
     return replace(cfg, **changes) if changes else cfg  # type: ignore[arg-type]
 
 
+def decomposition_fields(cfg: DecompositionConfig) -> dict[str, object]:
+    """``cfg`` as the fields its hulls depend on, for cache keys: a CoACD setting leaves out the
+    V-HACD fields (so keys from before they existed hold), a V-HACD one CoACD's own options."""
+    d = asdict(cfg)
+    for name in _VHACD_FIELDS if cfg.method == "coacd" else _COACD_FIELDS:
+        d.pop(name)
+    return d
+
+
 def decomposition_key(obj: ObjectMesh, cfg: DecompositionConfig) -> str:
     """The hull cache key of ``obj`` under ``cfg``: its mesh, scale and effective parameters."""
-    eff = asdict(effective_decomposition(obj, cfg))
+    eff = decomposition_fields(effective_decomposition(obj, cfg))
     payload = json.dumps({"mesh": obj.digest, "scale": obj.scale, "cfg": eff}, sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
 
@@ -744,7 +774,8 @@ def decompose(obj: ObjectMesh, cfg: DecompositionConfig, *, cache_dir: Path | No
         cached, coacd_seconds = _cached_hulls(file, manifest)
         if cached is not None:
             return Decomposition(cached, str(file), True, time.perf_counter() - t0, coacd_seconds)
-        with task(reporter, f"convex decomposition of {Path(obj.path).name} with CoACD (once; cached)"):
+        with task(reporter, f"convex decomposition of {Path(obj.path).name} with "
+                  f"{'V-HACD' if cfg.method == 'vhacd' else 'CoACD'} (once; cached)"):
             hulls = _run_coacd(obj, cfg)
         seconds = time.perf_counter() - t0
         arrays: dict[str, np.ndarray] = {"count": np.array(len(hulls))}
@@ -806,6 +837,8 @@ def _coacd_input(obj: ObjectMesh, cfg: DecompositionConfig) -> trimesh.Trimesh:
 def _run_coacd(obj: ObjectMesh, cfg: DecompositionConfig) -> list[tuple[np.ndarray, np.ndarray]]:
     if cfg.convex_ratio > 0.0 and obj.watertight and convexity(obj.mesh) >= cfg.convex_ratio:
         return [_hull_part(obj.mesh, cfg)]
+    if cfg.method == "vhacd":
+        return _run_vhacd(obj, cfg)
     import coacd
 
     coacd.set_log_level("error")
@@ -828,6 +861,31 @@ def _run_coacd(obj: ObjectMesh, cfg: DecompositionConfig) -> list[tuple[np.ndarr
     hulls = [(np.asarray(v, float), np.asarray(f, np.int32)) for v, f in parts]
     if not hulls:
         raise MeshError(f"CoACD found no convex parts in '{obj.path}': is the mesh a closed surface?")
+    return hulls
+
+
+def _run_vhacd(obj: ObjectMesh, cfg: DecompositionConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """V-HACD 4 on one thread (deterministic), each part re-hulled so its faces point outwards."""
+    try:
+        import vhacdx
+    except ImportError:
+        raise MissingDependencyError("vhacdx", "convex decomposition with V-HACD (decomposition.method vhacd)",
+                                     extra="vhacd") from None
+    mesh = _coacd_input(obj, cfg)
+    faces = np.column_stack((np.full(len(mesh.faces), 3), mesh.faces)).ravel()  # VTK polygons: 3 i j k
+    parts = vhacdx.compute_vhacd(
+        np.ascontiguousarray(mesh.vertices, np.float64), np.ascontiguousarray(faces, np.uint32),
+        maxConvexHulls=cfg.max_convex_hull, resolution=cfg.vhacd_resolution,
+        minimumVolumePercentErrorAllowed=cfg.vhacd_error, maxNumVerticesPerCH=cfg.max_ch_vertex,
+        asyncACD=False,
+    )
+    hulls = []
+    for v, _ in parts:
+        hull = trimesh.Trimesh(np.asarray(v, float)).convex_hull
+        if len(hull.faces) >= 4 and hull.volume > 0.0:
+            hulls.append((np.asarray(hull.vertices, float), np.asarray(hull.faces, np.int32)))
+    if not hulls:
+        raise MeshError(f"V-HACD found no convex parts in '{obj.path}': is the mesh a closed surface?")
     return hulls
 
 

@@ -152,6 +152,32 @@ def test_simplified_input_decomposes_fewer_faces(tmp_path: Path) -> None:
     assert abs(dec.volume - ring.mesh.volume) / ring.mesh.volume < 0.25
 
 
+def test_vhacd_decomposes_a_ring_into_hulls_covering_it(tmp_path: Path) -> None:
+    """method "vhacd": a ring comes out as several closed convex parts whose volume is the ring's
+    within 25 %, cached under its own key; CoACD's keys do not name the V-HACD fields."""
+    pytest.importorskip("vhacdx")  # the optional extra '.[vhacd]'
+    from pbss_engine.mesh import decomposition_fields
+
+    ring = object_from_trimesh(trimesh.creation.annulus(r_min=0.02, r_max=0.03, height=0.02, sections=64),
+                               name="ring")
+    cfg = DecompositionConfig(method="vhacd", max_convex_hull=16, vhacd_resolution=20_000)
+    dec = decompose(ring, cfg, cache_dir=tmp_path)
+    assert 3 <= len(dec.hulls) <= 16 and not dec.cached
+    for v, f in dec.hulls:
+        hull = trimesh.Trimesh(v, f)
+        assert hull.is_watertight and hull.volume > 0 and len(v) <= cfg.max_ch_vertex
+    assert abs(dec.volume - ring.mesh.volume) / ring.mesh.volume < 0.25
+    again = decompose(ring, cfg, cache_dir=tmp_path)
+    assert again.cached and [v.tolist() for v, _ in again.hulls] == [v.tolist() for v, _ in dec.hulls]
+    assert decomposition_key(ring, cfg) != decomposition_key(ring, DecompositionConfig())
+    assert not {"method", "vhacd_resolution", "vhacd_error"} & set(decomposition_fields(DecompositionConfig()))
+    assert "threshold" not in decomposition_fields(cfg)  # CoACD's options do not key a V-HACD entry
+    with pytest.raises(ConfigError, match="method"):
+        DecompositionConfig(method="vhacd4")
+    with pytest.raises(ConfigError, match="vhacd_resolution"):
+        DecompositionConfig(method="vhacd", vhacd_resolution=10)
+
+
 @pytest.mark.slow
 def test_prepare_egad_mesh(tmp_path: Path) -> None:
     """CoACD on a real EGAD mesh: <= 150 hulls, volume within 10 %, second call from the cache."""
