@@ -35,6 +35,7 @@ from pbss_engine.mesh import (
     MASS_METHODS,
     ObjectMesh,
     check_fits_gripper,
+    decomposition_fields,
     load_mesh,
     mass_refusal,
     mass_trust,
@@ -336,6 +337,7 @@ def config_digest(cfg: RunConfig, *, salt: str = "") -> str:
     if d.get("physics_backend") == "mujoco":  # the default: digests from before the key existed hold
         d.pop("physics_backend")
     d.pop("metric", None)  # scoring is re-done from trajectories
+    d["decomposition"] = decomposition_fields(cfg.decomposition)  # CoACD: as before V-HACD's fields existed
     digest = hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
     return hashlib.sha256(f"{digest}:{salt}".encode()).hexdigest()[:16] if salt else digest
 
