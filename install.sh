@@ -28,3 +28,7 @@ else
   echo "install.sh: skipping the ros extra (its PyPI wheels are for x86_64 Linux only; see docs/ros.md)" >&2
 fi
 python3 -m pip install -q -e ".[$EXTRAS]"
+# compile the sampler's numba kernels now (~10 s, cached beside the package), so that the first
+# `pbss run` or `pbss demo` does not; should it fail, the first run compiles them and says so
+python3 -c "from pbss_engine.sampling import compile_kernels; compile_kernels()" \
+  || echo "install.sh: could not compile the sampler's kernels now; the first run will (~10 s)" >&2

@@ -79,6 +79,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "vh16": {"method": "vhacd", "max_convex_hull": 16},
     "vh64e4": {"method": "vhacd", "max_convex_hull": 64, "vhacd_error": 4.0},
     "vh400k": {"method": "vhacd", "max_convex_hull": 64, "vhacd_resolution": 400_000},
+    "vh1m": {"method": "vhacd", "max_convex_hull": 64, "vhacd_resolution": 1_000_000},
     "vh.98": {"method": "vhacd", "max_convex_hull": 64, "convex_ratio": 0.98},
     "fast": {"convex_ratio": 0.98, "simplify_faces": 3000, "mcts_iterations": 50, "mcts_nodes": 10},
     "fast.08": {"convex_ratio": 0.98, "simplify_faces": 3000, "mcts_iterations": 50, "mcts_nodes": 10,

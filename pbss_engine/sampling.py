@@ -203,6 +203,18 @@ def kernels_cached() -> bool | None:
     return True
 
 
+def compile_kernels() -> bool | None:
+    """Compile (or load) every sampler kernel now, so that no later run pays for it: a small
+    mug sampled in both grasp modes for franka_hand's geometry (install.sh calls it; ~10 s on
+    a fresh install, under a second when numba's cache holds them). Returns :func:`kernels_cached`."""
+    from pbss_engine.demo import demo_mesh
+    from pbss_engine.gripper import load_gripper
+
+    hand = load_gripper("franka_hand").geometry
+    search_candidates(demo_mesh(), hand, SamplerConfig(num_samples=30, num_orientations=2, grasp_mode="both"))
+    return kernels_cached()
+
+
 # ---------------------------------------------------------------------------------------------
 # Point cloud and local frames
 

@@ -111,6 +111,19 @@ def test_an_empty_numba_cache_reads_as_not_compiled(tmp_path: Path) -> None:
     assert r.stdout.strip() == "False"
 
 
+@pytest.mark.slow
+def test_compile_kernels_fills_an_empty_numba_cache_for_later_processes(tmp_path: Path) -> None:
+    """install.sh's step: after compile_kernels() a new process finds every kernel cached (no
+    'compiling' note, no compile on the first run)."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    code = "from pbss_engine.sampling import compile_kernels; print(compile_kernels())"
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=False, timeout=600)
+    assert r.returncode == 0 and r.stdout.strip() == "True", r.stderr
+    code = "from pbss_engine.sampling import kernels_cached; print(kernels_cached())"
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=False, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "True", r.stderr
+
+
 def test_run_pipeline_reports_every_stage_and_prints_nothing(tmp_path: Path, cache_dir: Path,
                                                              capfd: pytest.CaptureFixture[str]) -> None:
     from pbss_engine.config import load_config
