@@ -1,7 +1,8 @@
 """Convex decomposition settings: CoACD seconds per object vs label agreement vs hull count, in one run.
 
-    python benchmarks/bench_coacd.py [--objects A0 B2 D1 E3 G2] [--configs today fast ...]
+    python benchmarks/bench_coacd.py [--objects A0 B2 D1 E3 G2] [--configs today seed1 vh32 ...]
                                      [--candidates 150] [--robust-grasps 25] [--jobs 2] [--cache DIR]
+                                     [--reference chv256]
 
 For every EGAD object (fitted to franka_hand) and every decomposition setting below, CoACD runs
 once in a worker process (one thread; its CPU seconds and wall seconds are recorded). The same
@@ -16,6 +17,10 @@ over the objects decides a cold dataset's time), hulls per object, label agreeme
 (all candidates of all objects pooled), good share, robustness. A setting is a candidate for the
 default when it agrees on >= 97 % of the labels and its robustness is not lower than today's.
 --cache keeps the hulls between runs of the benchmark (CoACD's seconds are stored with them).
+Besides CoACD's options the settings include another CoACD seed (``seed1``: the noise floor of the
+agreement) and V-HACD (``vh*``: decomposition.method "vhacd", needs the ``vhacd`` extra). "trials cpu s"
+is the CPU time of each setting's trials (fewer hulls, cheaper contacts); --reference NAME adds each
+setting's agreement with NAME's labels (e.g. ``chv256``, hulls that keep their corners).
 """
 
 from __future__ import annotations
@@ -80,6 +85,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "vh64e4": {"method": "vhacd", "max_convex_hull": 64, "vhacd_error": 4.0},
     "vh400k": {"method": "vhacd", "max_convex_hull": 64, "vhacd_resolution": 400_000},
     "vh1m": {"method": "vhacd", "max_convex_hull": 64, "vhacd_resolution": 1_000_000},
+    "chv256": {"max_ch_vertex": 256},  # today's, hulls of up to 256 vertices: closer to the surface
     "vh.98": {"method": "vhacd", "max_convex_hull": 64, "convex_ratio": 0.98},
     "fast": {"convex_ratio": 0.98, "simplify_faces": 3000, "mcts_iterations": 50, "mcts_nodes": 10},
     "fast.08": {"convex_ratio": 0.98, "simplify_faces": 3000, "mcts_iterations": 50, "mcts_nodes": 10,
@@ -118,6 +124,8 @@ def main() -> int:
     ap.add_argument("--robust-grasps", type=int, default=25, help="good grasps per object and setting re-run "
                     "under the perturbations (0: skip robustness)")
     ap.add_argument("--jobs", type=int, default=2, help="CoACD worker processes")
+    ap.add_argument("--reference", default="", help="also compare every setting's labels with this one's "
+                    "(e.g. a finer decomposition; default: only with today's)")
     ap.add_argument("--cache", default="", help="hull/scene cache kept between runs (default: a temp folder)")
     args = ap.parse_args()
     logging.disable(logging.WARNING)
@@ -203,6 +211,10 @@ def main() -> int:
              for n in names}
     line("labels agree w/ today", [f"{agree[n] / n_all:.1%}" for n in names])
     line("  worst object", [f"{min(sum(a == b for a, b in zip(labels[o, n], labels[o, 'today'], strict=True)) / len(labels[o, n]) for o in objs):.1%}" for n in names])
+    if args.reference:
+        ref = args.reference
+        agr = {n: sum(a == b for o in objs for a, b in zip(labels[o, n], labels[o, ref], strict=True)) for n in names}
+        line(f"labels agree w/ {ref}", [f"{agr[n] / n_all:.1%}" for n in names])
     line("good share", [f"{sum(x == 'good' for o in objs for x in labels[o, n]) / n_all:.1%}" for n in names])
     if args.robust_grasps:
         line("robust (held/good)", [f"{sum(robust[o, n][0] for o in objs) / max(1, sum(robust[o, n][1] for o in objs)):.1%}"
