@@ -10,7 +10,8 @@ new physics or thresholds costs this). Prints objects/hour, trials/s, the ray/lo
                                      [--decomposition default previous] [--executors local] [--phases cold]
 
 --decomposition runs each executor with the current CoACD default and/or the one before issue 16
-(``previous``: CoACD on every object, 100 MCTS iterations of 20 nodes, threshold 0.05), side by side.
+(``previous``: CoACD on every object, 100 MCTS iterations of 20 nodes, threshold 0.05), or the measured
+opt-ins ``conv.08`` (threshold 0.08, convex skip 0.98) and ``vhacd`` (V-HACD, 32 hulls), side by side.
 """
 
 from __future__ import annotations
@@ -34,7 +35,10 @@ from pbss_engine.mesh import DecompositionConfig
 PREVIOUS = DecompositionConfig(threshold=0.05, max_convex_hull=150, preprocess_mode="auto", resolution=50,
                                preprocess_resolution=50, mcts_nodes=20, mcts_iterations=100, mcts_max_depth=2,
                                max_ch_vertex=64, decimate=True, seed=0, simplify_faces=0, convex_ratio=0.0)
-DECOMPOSITIONS = {"default": DecompositionConfig(), "previous": PREVIOUS}
+DECOMPOSITIONS = {"default": DecompositionConfig(), "previous": PREVIOUS,
+                  # measured opt-ins (docs/benchmarks.md): CoACD threshold 0.08 + convex skip; V-HACD, 32 hulls
+                  "conv.08": DecompositionConfig(threshold=0.08, convex_ratio=0.98),
+                  "vhacd": DecompositionConfig(method="vhacd", max_convex_hull=32)}
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "egad_eval"
 OBJECTS = ("A0", "A3", "B2", "B4", "C1", "C5", "D1", "E3", "F2", "G2")
@@ -53,7 +57,8 @@ def main() -> int:
     ap.add_argument("--max-candidates", type=int, default=0, help="0 = every candidate the sampler finds")
     ap.add_argument("--executors", nargs="+", default=["local", "ray"], choices=["local", "ray"])
     ap.add_argument("--decomposition", nargs="+", default=["default"], choices=list(DECOMPOSITIONS),
-                    help="CoACD settings to compare: the current default, the one before issue 16")
+                    help="decompositions to compare: the current default, the one before issue 16, the "
+                    "measured opt-ins conv.08 and vhacd (default: default)")
     ap.add_argument("--phases", nargs="+", default=["cold", "warm"], choices=["cold", "warm"],
                     help="cold: a fresh cache (CoACD for every object); warm: the same cache again (default: both)")
     args = ap.parse_args()
