@@ -61,6 +61,7 @@ from pbss_engine.mesh import (
     MASS_METHODS,
     ObjectMesh,
     check_fits_gripper,
+    decomposition_fields,
     load_mesh,
     mass_refusal,
     mass_trust,
@@ -268,6 +269,7 @@ def config_digest(cfg: RunConfig, *, salt: str = "") -> str:
         d.pop("prefilter", None)
     if cfg.metric.extra:  # but extra metrics add to results.json; runs without any keep their digests
         d["metric_extra"] = list(cfg.metric.extra)
+    d["decomposition"] = decomposition_fields(cfg.decomposition)  # CoACD: as before V-HACD's fields existed
     digest = hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
     return hashlib.sha256(f"{digest}:{salt}".encode()).hexdigest()[:16] if salt else digest
 

@@ -41,7 +41,7 @@ from pbss_engine.sampling.cloud import local_frames, surface_cloud
 from pbss_engine.sampling.config import GRASP_MODES, MODE_REQUESTS, GraspMode, ModeRequest, SamplerConfig
 from pbss_engine.sampling.jit import kernels_cached
 from pbss_engine.sampling.records import Candidate, SampleResult
-from pbss_engine.sampling.search import sample_candidates, search_candidates
+from pbss_engine.sampling.search import compile_kernels, sample_candidates, search_candidates
 
 __all__ = [
     "GRASP_MODES",
@@ -51,6 +51,7 @@ __all__ = [
     "ModeRequest",
     "SampleResult",
     "SamplerConfig",
+    "compile_kernels",
     "kernels_cached",
     "local_frames",
     "sample_candidates",
