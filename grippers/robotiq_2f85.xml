@@ -15,7 +15,7 @@
 -->
 <mujoco model="robotiq_2f85">
   <compiler angle="radian" autolimits="true"/>
-  <option integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <option integrator="implicitfast" cone="elliptic" impratio="30"/>
   <default>
     <default class="pbss_gripper">
       <geom type="box" friction="0.1 0.005 0.0001" solref="0.004 1" solimp="0.99 0.999 0.001"

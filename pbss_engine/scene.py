@@ -55,15 +55,20 @@ class PhysicsConfig:
     The object's hulls carry contact priority 1, so its friction, solref, solimp and condim
     decide every gripper–object contact: ``friction`` is the pad–object coefficient.
 
-    Contact: elliptic cones with impratio 10 (pyramidal cones changed a third of outcomes) and
+    Contact: elliptic cones (pyramidal cones changed a third of outcomes) with impratio 30 and
     stiff contacts (solref ≈ 2·timestep, solimp 0.99/0.999) so a full-force grip sinks < 0.5 mm
-    into a light object instead of ~12 mm with MuJoCo's defaults.
+    into a light object instead of ~12 mm with MuJoCo's defaults. impratio 30 (was 10) makes the
+    friction constraint harder than the normal one without changing μ: a pinched plate under a
+    steady load at 90 % of its Coulomb limit creeps 1.0 mm/s instead of 2.9, and still slips
+    above the limit (``benchmarks/bench_creep.py``); a rim pinch now resists 1.1–1.25× the torque
+    of a flat pad (2·μ·F·r̄) instead of 0.65–0.72×, at the same torsional coefficient
+    (``benchmarks/bench_torsion.py``). Robustness before and after: docs/labels.md ("Contact model").
     """
 
     timestep: float = 0.002
     integrator: Literal["implicitfast", "Euler", "implicit", "RK4"] = "implicitfast"
     cone: Literal["elliptic", "pyramidal"] = "elliptic"
-    impratio: float = 10.0
+    impratio: float = 30.0
     solref: tuple[float, float] = (0.004, 1.0)
     solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
     condim: int = 4
