@@ -119,7 +119,7 @@ class LiveSession:
         from pbss_engine.io.run_record import RunRecord
         from pbss_engine.pipeline import Prepared, RunFolder
 
-        run = RunRecord.from_json(source.index.run)
+        run: RunRecord = source.index.run
         cfg = replace(run.run_config(), out=str(out), mode="interactive")
         scene_dir = source.index.folder / "scene"
         prep = Prepared(

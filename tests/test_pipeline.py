@@ -127,7 +127,9 @@ def test_a_finished_run_again_is_a_no_op_and_another_config_is_refused(hst_run: 
 def test_cancel_keeps_finished_batches_and_resumes(backend: str, box_obj: Path, cache_dir: Path,
                                                     tmp_path: Path) -> None:
     """A cancel set while simulating stops after the batch in progress, saves every finished trial
-    (fewer than a chunk here) and runs no further batch; the same run resumes to the same dataset."""
+    (fewer than a chunk here) and runs no further batch; the same run resumes to the same dataset.
+    With two worker processes both first units are in flight when the cancel comes: the second may
+    finish first and then arrives with the first, in candidate order (8 trials at once)."""
     import threading
 
     cfg = load_config(None, small(box_obj, backend=backend, workers=2))  # 10 candidates, batches of 4
@@ -142,11 +144,12 @@ def test_cancel_keeps_finished_batches_and_resumes(backend: str, box_obj: Path, 
     with pytest.raises(Cancelled, match="start the same run again to resume"):
         stages.run_pipeline(cfg, out=out, cache_dir=cache_dir, reporter=ProgressReporter(cancel_at_first_batch),
                             cancel=cancel)
-    assert seen == [4]  # no batch after the cancel
+    in_flight = [4] if backend == "threads" else [4, 8]
+    assert len(seen) == 1 and seen[0] in in_flight  # no batch after the cancel
     saved = [t for p in sorted((out / "parts").glob("part_*.npz")) for t in load_trajectories(p)]
-    assert len(saved) == 4 and not (out / "run.json").exists()
+    assert len(saved) == seen[0] and not (out / "run.json").exists()
     summary = stages.run_pipeline(cfg, out=out, cache_dir=cache_dir)
-    assert summary.resumed_candidates == 4 and summary.trials == 10
+    assert summary.resumed_candidates == seen[0] and summary.trials == 10
     ref = tmp_path / "fresh"
     stages.run_pipeline(cfg, out=ref, cache_dir=cache_dir)
     assert (out / "grasps.xml").read_text() == (ref / "grasps.xml").read_text()

@@ -15,6 +15,7 @@ from pbss_engine.config import load_config
 from pbss_engine.errors import ConfigError
 from pbss_engine.gripper import load_gripper
 from pbss_engine.io.candidates import load_candidates
+from pbss_engine.orchestration import stages
 from pbss_engine.prefilter import ObjectPhysics, PrefilterConfig, reason_kind, screen, surface_samples
 from pbss_engine.sampling import Candidate
 from pbss_engine.transforms import Pose, axis_angle_quat
@@ -87,13 +88,13 @@ def test_a_run_records_what_it_set_aside(cache_dir: Path, tmp_path: Path) -> Non
     over = {"object": str(obj), "gripper": "franka_hand", "max_candidates": 12, "sampler.num_samples": 40,
             "trial.batch_size": 4}
     plain_cfg = load_config(None, over)
-    plain = pipeline.run_pipeline(plain_cfg, out=tmp_path / "plain", cache_dir=cache_dir)
+    plain = stages.run_pipeline(plain_cfg, out=tmp_path / "plain", cache_dir=cache_dir)
     # set aside the half of the candidates whose pads' contacts spread least
     gripper, box = pipeline.load_inputs(plain_cfg)
     spreads = [x.spread for x in screen(pipeline.run_candidates(plain_cfg, box, gripper),
                                         surface_samples(box.mesh, 20000, seed=0)[0], HAND, physics(), PrefilterConfig())]
     cfg = load_config(None, {**over, "prefilter.enabled": True, "prefilter.min_spread": float(np.median(spreads))})
-    s = pipeline.run_pipeline(cfg, out=tmp_path / "filtered", cache_dir=cache_dir)
+    s = stages.run_pipeline(cfg, out=tmp_path / "filtered", cache_dir=cache_dir)
     run = json.loads((tmp_path / "filtered" / "run.json").read_text())
     pf = run["prefilter"]
     assert pf["enabled"] and pf["rejected"] > 0 and sum(pf["by_reason"].values()) == pf["rejected"]
