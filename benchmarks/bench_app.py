@@ -46,8 +46,8 @@ def make_run(base: Path, trials: int, seed: int = 0) -> Path:
     from pbss_engine.io.run_record import is_finished, read_run_record, write_run_record
     from pbss_engine.io.trajectories import load_trajectories, save_trajectories
     from pbss_engine.metric import MetricConfig
+    from pbss_engine.orchestration.run_folder import score_candidates
     from pbss_engine.orchestration.stages import run_pipeline
-    from pbss_engine.pipeline import score_candidates
 
     small = base / "small"
     if not (small / "run.json").is_file():
@@ -189,7 +189,7 @@ def measure(folder: Path, *, screenshot: Path | None) -> dict[str, object]:
 
 def relabel_side_by_side(folder: Path) -> dict[str, float]:
     from pbss_engine.metric import MetricConfig
-    from pbss_engine.pipeline import load_run, score_candidates
+    from pbss_engine.orchestration.run_folder import load_run, score_candidates
     from pbss_viz.app_data import index_run
 
     run = load_run(folder)

@@ -26,9 +26,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from pbss_engine.batch import ObjectState, collect_objects, run_batch
 from pbss_engine.config import load_config
-from pbss_engine.mesh import DecompositionConfig
+from pbss_engine.mesh.decompose import DecompositionConfig
+from pbss_engine.orchestration.batch import ObjectState, collect_objects, run_batch
 from pbss_engine.orchestration.executors import make_executor
 
 # the decomposition default before issue 16 (benchmarks/bench_coacd.py's "today")

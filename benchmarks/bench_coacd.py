@@ -45,19 +45,19 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pbss_engine.config import load_config  # noqa: E402
-from pbss_engine.eval_robustness import robustness  # noqa: E402
-from pbss_engine.gripper import load_gripper  # noqa: E402
-from pbss_engine.mesh import (  # noqa: E402
+from pbss_engine.eval.robustness import robustness  # noqa: E402
+from pbss_engine.gripper.registry import load_gripper  # noqa: E402
+from pbss_engine.mesh.decompose import (  # noqa: E402
     DecompositionConfig,
     convexity,
     decompose,
     decomposition_key,
     effective_decomposition,
-    load_mesh,
 )
+from pbss_engine.mesh.load import load_mesh  # noqa: E402
 from pbss_engine.orchestration.executors import simulate  # noqa: E402
-from pbss_engine.pipeline import run_candidates, score_candidates  # noqa: E402
-from pbss_engine.scene import prepare_scene  # noqa: E402
+from pbss_engine.orchestration.run_folder import run_candidates, score_candidates  # noqa: E402
+from pbss_engine.trials.scene import prepare_scene  # noqa: E402
 
 EGAD = (ROOT / "../shared/data/egad_eval").resolve()
 TODAY = DecompositionConfig(threshold=0.05, max_convex_hull=150, preprocess_mode="auto", resolution=50,

@@ -27,20 +27,20 @@ from pathlib import Path
 import numpy as np
 
 from pbss_engine.config import RunConfig, from_dict
-from pbss_engine.eval_robustness import (
+from pbss_engine.eval.evaluate import read_grasps_xml
+from pbss_engine.eval.robustness import (
     DEFAULT_PERTURBATIONS,
     Perturbation,
     noisy_candidate,
     perturbed_physics,
     perturbed_trial,
 )
-from pbss_engine.evaluate import read_grasps_xml
-from pbss_engine.gripper import load_gripper
-from pbss_engine.mesh import load_mesh
-from pbss_engine.pipeline import load_run, score_candidates
+from pbss_engine.gripper.registry import load_gripper
+from pbss_engine.mesh.load import load_mesh
+from pbss_engine.orchestration.run_folder import load_run, score_candidates
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import PhysicsConfig, prepare_scene
-from pbss_engine.trial import TrialRunner
+from pbss_engine.trials.runner import TrialRunner
+from pbss_engine.trials.scene import PhysicsConfig, prepare_scene
 
 
 def variant_physics(physics: PhysicsConfig, variant: str) -> tuple[PhysicsConfig, float | None]:

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pbss_engine.contact_probe import creep, mean_radius, pinched_plate
-from pbss_engine.gripper import load_gripper
-from pbss_engine.scene import PhysicsConfig
+from pbss_engine.gripper.registry import load_gripper
+from pbss_engine.trials.contact_probe import creep, mean_radius, pinched_plate
+from pbss_engine.trials.scene import PhysicsConfig
 
 
 def main() -> int:

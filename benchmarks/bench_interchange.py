@@ -21,11 +21,11 @@ import numpy as np
 import trimesh
 
 from pbss_engine.config import load_config
-from pbss_engine.interchange import read_grasps
+from pbss_engine.io.interchange import read_grasps
+from pbss_engine.orchestration.run_folder import load_run
 from pbss_engine.orchestration.stages import run_stages
-from pbss_engine.pipeline import load_run
+from pbss_engine.orchestration.validate import validate_poses
 from pbss_engine.transforms import mat_to_quat, quat_to_mat
-from pbss_engine.validate import validate_poses
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "egad_eval"
 

@@ -26,14 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from test_labels import hollow_box, open_cup  # noqa: E402
 
-from pbss_engine.mesh import (  # noqa: E402
-    DecompositionConfig,
-    ObjectMesh,
-    decompose,
-    load_mesh,
-    mass_properties,
-    object_from_trimesh,
-)
+from pbss_engine.mesh.decompose import DecompositionConfig, decompose  # noqa: E402
+from pbss_engine.mesh.load import ObjectMesh, load_mesh, object_from_trimesh  # noqa: E402
+from pbss_engine.mesh.mass import mass_properties  # noqa: E402
 
 YCB = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "ycb"
 

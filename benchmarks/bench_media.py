@@ -36,8 +36,8 @@ def build(work: Path, *, gravity: str, candidates: int, name: str) -> Path:
     import trimesh
 
     from pbss_engine.config import load_config
+    from pbss_engine.orchestration.run_folder import config_digest, finished_digest
     from pbss_engine.orchestration.stages import run_pipeline
-    from pbss_engine.pipeline import config_digest, finished_digest
 
     mesh = work / "bar.obj"
     if not mesh.exists():

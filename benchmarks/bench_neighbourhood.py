@@ -14,12 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pbss_engine.eval_robustness import DEFAULT_PERTURBATIONS, noisy_candidate, robustness
-from pbss_engine.gripper import load_gripper
+from pbss_engine.eval.robustness import DEFAULT_PERTURBATIONS, noisy_candidate, robustness
+from pbss_engine.gripper.registry import load_gripper
 from pbss_engine.metric import Outcome
-from pbss_engine.pipeline import load_run, prepare_object, score_candidates
-from pbss_engine.scene import prepare_scene
-from pbss_engine.trial import TrialRunner
+from pbss_engine.orchestration.run_folder import load_run, prepare_object, score_candidates
+from pbss_engine.trials.runner import TrialRunner
+from pbss_engine.trials.scene import prepare_scene
 
 
 def main() -> int:

@@ -20,17 +20,17 @@ from dataclasses import replace
 from pathlib import Path
 
 from pbss_engine.config import load_config
-from pbss_engine.demo import real_mug_mesh
+from pbss_engine.mesh.demo import real_mug_mesh
 from pbss_engine.metric import Outcome
 from pbss_engine.orchestration.executors import simulate
-from pbss_engine.orchestration.stages import run_pipeline
-from pbss_engine.pipeline import (
+from pbss_engine.orchestration.run_folder import (
     confirm,
     confirmation_candidates,
     load_run,
     score_candidates,
 )
-from pbss_engine.scene import load_scene
+from pbss_engine.orchestration.stages import run_pipeline
+from pbss_engine.trials.scene import load_scene
 
 
 def main() -> int:

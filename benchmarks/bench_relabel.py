@@ -27,14 +27,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_contact_variants import variant_physics  # noqa: E402
 
 from pbss_engine.config import RunConfig, from_dict  # noqa: E402
-from pbss_engine.eval_robustness import robustness  # noqa: E402
-from pbss_engine.gripper import load_gripper  # noqa: E402
-from pbss_engine.mesh import load_mesh  # noqa: E402
+from pbss_engine.eval.robustness import robustness  # noqa: E402
+from pbss_engine.gripper.registry import load_gripper  # noqa: E402
+from pbss_engine.mesh.load import load_mesh  # noqa: E402
 from pbss_engine.metric import MetricConfig, Outcome  # noqa: E402
-from pbss_engine.pipeline import CandidateResult, confirmation_candidates, load_run, score_candidates  # noqa: E402
+from pbss_engine.orchestration.run_folder import (  # noqa: E402
+    CandidateResult,
+    confirmation_candidates,
+    load_run,
+    score_candidates,
+)
 from pbss_engine.sampling import Candidate  # noqa: E402
-from pbss_engine.scene import PhysicsConfig, prepare_scene  # noqa: E402
-from pbss_engine.trial import Trajectory, TrialRunner  # noqa: E402
+from pbss_engine.trials.runner import Trajectory, TrialRunner  # noqa: E402
+from pbss_engine.trials.scene import PhysicsConfig, prepare_scene  # noqa: E402
 
 
 def valid(results: list[CandidateResult], confs: list[Candidate], ctrajs: list[Trajectory], metric: MetricConfig

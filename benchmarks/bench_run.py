@@ -22,13 +22,13 @@ import numpy as np
 from mujoco import rollout
 
 from pbss_engine.config import load_config
-from pbss_engine.gripper import load_gripper
+from pbss_engine.gripper.registry import load_gripper
 from pbss_engine.orchestration.executors import SimScene, make_executor
+from pbss_engine.orchestration.run_folder import prepare_object
 from pbss_engine.orchestration.stages import run_pipeline, unit_size
-from pbss_engine.pipeline import prepare_object
 from pbss_engine.sampling import sample_candidates
-from pbss_engine.scene import prepare_scene
-from pbss_engine.trial import CONTROL_SPEC, TrialRunner
+from pbss_engine.trials.runner import CONTROL_SPEC, TrialRunner
+from pbss_engine.trials.scene import prepare_scene
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "egad_eval"
 

@@ -42,8 +42,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # time this checkout's sampler, whichever one is installed
 
 from pbss_engine import sampling  # noqa: E402
-from pbss_engine.gripper import load_gripper  # noqa: E402
-from pbss_engine.mesh import load_mesh  # noqa: E402
+from pbss_engine.gripper.registry import load_gripper  # noqa: E402
+from pbss_engine.mesh.load import load_mesh  # noqa: E402
 
 EGAD = (ROOT / "../shared/data/egad_eval").resolve()
 GPD_PER_S = 4800.0  # GPD's C++ candidate generator on one core here, 3 mm voxels
@@ -84,8 +84,8 @@ import logging, sys, time
 t0 = time.perf_counter()
 sys.path.insert(0, {root!r})
 from pbss_engine import sampling
-from pbss_engine.gripper import load_gripper
-from pbss_engine.mesh import load_mesh
+from pbss_engine.gripper.registry import load_gripper
+from pbss_engine.mesh.load import load_mesh
 logging.disable(logging.WARNING)
 hand = load_gripper({gripper!r}).geometry
 obj = load_mesh({obj!r}, fit_opening=hand.max_opening)

@@ -25,19 +25,19 @@ from pathlib import Path
 import numpy as np
 
 from pbss_engine.config import load_config
-from pbss_engine.eval_robustness import (
+from pbss_engine.eval.robustness import (
     DEFAULT_PERTURBATIONS,
     in_hand,
     noisy_candidate,
     perturbed_physics,
     perturbed_trial,
 )
-from pbss_engine.gripper import load_gripper
+from pbss_engine.gripper.registry import load_gripper
 from pbss_engine.metric import Outcome, score_poses
-from pbss_engine.pipeline import prepare_object
+from pbss_engine.orchestration.run_folder import prepare_object
 from pbss_engine.sampling import sample_candidates
-from pbss_engine.scene import prepare_scene
-from pbss_engine.trial import TrialRunner
+from pbss_engine.trials.runner import TrialRunner
+from pbss_engine.trials.scene import prepare_scene
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "egad_eval"
 

@@ -21,9 +21,9 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
-from pbss_engine.contact_probe import mean_radius, pinched_plate, slip_torque
-from pbss_engine.gripper import load_gripper
-from pbss_engine.scene import PhysicsConfig
+from pbss_engine.gripper.registry import load_gripper
+from pbss_engine.trials.contact_probe import mean_radius, pinched_plate, slip_torque
+from pbss_engine.trials.scene import PhysicsConfig
 
 
 def main() -> int:

@@ -31,10 +31,10 @@ import numpy as np
 
 from pbss_engine.config import RunConfig, load_config
 from pbss_engine.metric import MetricConfig
-from pbss_engine.pipeline import load_inputs, run_candidates, score_candidates
+from pbss_engine.orchestration.run_folder import load_inputs, run_candidates, score_candidates
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import Scene, load_scene, prepare_scene
-from pbss_engine.trial import Trajectory, TrialConfig, TrialRunner
+from pbss_engine.trials.runner import Trajectory, TrialConfig, TrialRunner
+from pbss_engine.trials.scene import Scene, load_scene, prepare_scene
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "egad_eval"
 OBJECTS = ("A0", "B2", "C4", "D1", "E3", "G2", "G4")

@@ -24,12 +24,12 @@ from dataclasses import replace
 from pathlib import Path
 
 from pbss_engine.config import load_config
-from pbss_engine.demo import demo_object
 from pbss_engine.errors import PbssError
-from pbss_engine.pipeline import load_inputs, run_candidates, score_candidates
-from pbss_engine.scene import prepare_scene
+from pbss_engine.mesh.demo import demo_object
+from pbss_engine.orchestration.run_folder import load_inputs, run_candidates, score_candidates
 from pbss_engine.sim.backends import make_simulator
-from pbss_engine.trial import TrialRunner
+from pbss_engine.trials.runner import TrialRunner
+from pbss_engine.trials.scene import prepare_scene
 
 
 def main() -> int:

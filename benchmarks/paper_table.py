@@ -28,14 +28,14 @@ from pathlib import Path
 import numpy as np
 
 from pbss_engine.config import RunConfig, load_config
-from pbss_engine.eval_report import write_report
-from pbss_engine.eval_similarity import parse_shape, shape_mesh
-from pbss_engine.evaluate import ObjectEval, evaluate_run, report_dict
-from pbss_engine.gripper import load_gripper
+from pbss_engine.eval.evaluate import ObjectEval, evaluate_run, report_dict
+from pbss_engine.eval.report import write_report
+from pbss_engine.eval.similarity import parse_shape, shape_mesh
+from pbss_engine.gripper.registry import load_gripper
 from pbss_engine.io.run_record import read_run_record
+from pbss_engine.orchestration.run_folder import prepare_object, versions
 from pbss_engine.orchestration.stages import run_pipeline
-from pbss_engine.pipeline import prepare_object, versions
-from pbss_engine.scene import prepare_scene
+from pbss_engine.trials.scene import prepare_scene
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "egad_eval"
 OBJECTS = ("A0", "B2", "C4", "D1", "E3", "G2", "G4")

@@ -30,8 +30,7 @@ from pbss_engine.io.grasps import read_grasps_npz
 from pbss_engine.io.results import read_results
 from pbss_engine.io.run_record import read_run_record
 from pbss_engine.metric import MetricConfig
-from pbss_engine.orchestration.stages import run_pipeline
-from pbss_engine.pipeline import (
+from pbss_engine.orchestration.run_folder import (
     CandidateResult,
     LoadedRun,
     count_outcomes,
@@ -39,6 +38,7 @@ from pbss_engine.pipeline import (
     load_run,
     rescore_run,
 )
+from pbss_engine.orchestration.stages import run_pipeline
 from pbss_engine.progress import Progress, ProgressReporter
 from pbss_engine.transforms import Pose, mat_to_quat
 
@@ -262,7 +262,7 @@ def run(
     before anything is simulated; the run's files are the command line's, in ``out``.
     """
     from pbss_engine.config import load_config
-    from pbss_engine.gripper import is_mjcf_path
+    from pbss_engine.gripper.registry import is_mjcf_path
 
     over = _overrides(options)
     over["object"] = str(Path(object).absolute())
@@ -335,7 +335,7 @@ def open_dataset(folder: str | os.PathLike[str]) -> Dataset:
 
     Raises InputError when ``folder`` holds no finished dataset.
     """
-    from pbss_engine.batch import INDEX
+    from pbss_engine.orchestration.batch import INDEX
 
     f = Path(folder)
     if not (f / INDEX).is_file():

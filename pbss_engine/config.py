@@ -18,12 +18,13 @@ from pathlib import Path
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 from pbss_engine.errors import ConfigError
-from pbss_engine.mesh import BODIES_POLICIES, BodiesPolicy, DecompositionConfig
+from pbss_engine.mesh.decompose import DecompositionConfig
+from pbss_engine.mesh.load import BODIES_POLICIES, BodiesPolicy
 from pbss_engine.metric import MetricConfig
-from pbss_engine.prefilter import PrefilterConfig
 from pbss_engine.sampling import SamplerConfig
-from pbss_engine.scene import PhysicsConfig
-from pbss_engine.trial import GRAVITY_SETS, TrialConfig
+from pbss_engine.sampling.prefilter import PrefilterConfig
+from pbss_engine.trials.runner import GRAVITY_SETS, TrialConfig
+from pbss_engine.trials.scene import PhysicsConfig
 
 RunMode = Literal["hst", "hmt", "interactive"]  # hst/hmt: deprecated (hst = one worker, hmt = the default)
 # where trials run (pbss run/batch --executor; RunConfig.backend, the key config files have used)
@@ -52,7 +53,7 @@ class RunConfig:
     # (docs/benchmarks.md); off by default, so re-scoring under other thresholds stays exact
     early_stop: bool = False
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
-    # candidates predicted to fail, set aside before physics (off: pbss_engine/prefilter.py, docs/benchmarks.md)
+    # candidates predicted to fail, set aside before physics (off: pbss_engine/sampling/prefilter.py, docs/benchmarks.md)
     prefilter: PrefilterConfig = field(default_factory=PrefilterConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
@@ -208,7 +209,7 @@ _PATH_KEYS = ("object", "gripper")
 
 
 def _resolve_paths(data: dict[str, Any], folder: Path) -> None:
-    from pbss_engine.gripper import is_mjcf_path
+    from pbss_engine.gripper.registry import is_mjcf_path
 
     for key in _PATH_KEYS:
         value = data.get(key)

@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from pbss_engine.config import RunConfig, load_config
-from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.gripper.registry import Gripper, load_gripper
 from pbss_engine.io.grasps import read_grasps_npz
 from pbss_engine.io.results import read_results
 from pbss_engine.io.run_record import read_run_record
-from pbss_engine.pipeline import config_digest
+from pbss_engine.orchestration.run_folder import config_digest
 from pbss_engine.progress import NULL_TASK, Reporter, Task
 from pbss_ros.protocol import Job, pose_json
 
@@ -97,7 +97,7 @@ class JobRunner:
     def gripper_ref(self, job: Job) -> str:
         """The gripper as a run config names it: the jaw built from dimensions becomes an MJCF file."""
         if isinstance(job.gripper, dict):
-            from pbss_engine.parallel_jaw import JawDimensions, write_parallel_jaw
+            from pbss_engine.gripper.parallel_jaw import JawDimensions, write_parallel_jaw
 
             return str(write_parallel_jaw(JawDimensions(**job.gripper), self.root / "grippers"))
         return job.gripper
@@ -137,7 +137,7 @@ class JobRunner:
                 run_pipeline(cfg, out=out, cache_dir=self.cache_dir, reporter=reporter, cancel=cancel,
                              force=job.force)
             else:
-                from pbss_engine.validate import validate_poses
+                from pbss_engine.orchestration.validate import validate_poses
 
                 assert job.transforms is not None
                 validate_poses(job.transforms, object_path=job.object_path, gripper=cfg.gripper, out=out,
@@ -166,7 +166,7 @@ class JobRunner:
 
     def _grasps(self, out: Path, gripper: Gripper, limit: int) -> dict[str, Any]:
         """The valid grasps, best score first: g_ref and each conventional frame of the gripper."""
-        from pbss_engine.frames import from_gref, gripper_frames
+        from pbss_engine.gripper.frames import from_gref, gripper_frames
 
         z = read_grasps_npz(out / "grasps.npz")
         order = np.argsort(-z.score, kind="stable")

@@ -158,7 +158,7 @@ class PbssNode:
 
     def _on_describe(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
         from pbss_engine import __version__
-        from pbss_engine.gripper import gripper_names
+        from pbss_engine.gripper.registry import gripper_names
 
         with self._lock:
             queued = [i for i, g in self._goals.items() if g.status == GoalStatus.STATUS_ACCEPTED]
@@ -270,7 +270,7 @@ class PbssNode:
         self._markers.publish(self._marker_array(reply, results, stamp))
 
     def _marker_array(self, reply: Reply, results: list[dict[str, Any]], stamp: Any) -> MarkerArray:
-        from pbss_engine.mesh import load_mesh
+        from pbss_engine.mesh.load import load_mesh
         from pbss_engine.transforms import Pose as PbssPose
 
         out = MarkerArray()

@@ -106,7 +106,7 @@ def _object(req: dict[str, Any], inbox: Path) -> Path:
 
 
 def _gripper(req: dict[str, Any]) -> str | dict[str, float]:
-    from pbss_engine.gripper import _unknown_gripper, gripper_names, is_mjcf_path
+    from pbss_engine.gripper.registry import _unknown_gripper, gripper_names, is_mjcf_path
 
     g = req.get("gripper", "franka_hand")
     if isinstance(g, dict):
@@ -116,7 +116,7 @@ def _gripper(req: dict[str, Any]) -> str | dict[str, float]:
             raise RequestError(f"gripper dimensions need finger_height, finger_width, finger_depth and opening "
                                f"[m] (force_n optional [N]); got {', '.join(sorted(g)) or 'none'}")
         dims = {k: _finite(v, f"gripper.{k}") for k, v in g.items()}
-        from pbss_engine.parallel_jaw import JawDimensions
+        from pbss_engine.gripper.parallel_jaw import JawDimensions
 
         JawDimensions(**dims)  # checks the ranges
         return dims

@@ -1,5 +1,5 @@
 """PBSS inspector: rerun and MCAP logs, offscreen video, browser replay, threshold sweeps and a live
-interactive mode. Observes the engine through :class:`pbss_engine.pipeline.RunObserver` and saved
+interactive mode. Observes the engine through :class:`pbss_engine.orchestration.run_folder.RunObserver` and saved
 run folders; the engine never imports this package.
 
 Modules: ``palette`` (outcome colours), ``geometry`` (meshes, poses, wxyz↔xyzw), ``replay`` (a saved

@@ -5,7 +5,7 @@ Nothing is re-simulated. A finished run is indexed once (and again when its ``ru
 per trial, the movement terms the metric averages — ``tm``/``rm`` over the whole recording and over
 its second half (:func:`pbss_engine.metric.movement`, the function :func:`score_poses` calls) — so a
 re-label is a few vectorised numpy operations per trial (:meth:`RunIndex.relabel`), bit-identical to
-:func:`pbss_engine.pipeline.score_candidates` (tested), and the page can do the same arithmetic in
+:func:`pbss_engine.orchestration.run_folder.score_candidates` (tested), and the page can do the same arithmetic in
 JavaScript on the arrays it already has.
 
 A run still being written (``parts/progress.json``, no ``run.json``) is listed with its progress
@@ -141,7 +141,7 @@ def _partial_summary(d: Path, parts: dict[Path, tuple[float, list[Any]]] | None 
     from pbss_engine.io.candidates import load_candidates
     from pbss_engine.io.results import count_outcomes
     from pbss_engine.io.trajectories import load_trajectories
-    from pbss_engine.pipeline import score_candidates
+    from pbss_engine.orchestration.run_folder import score_candidates
 
     info: dict[str, Any] = {"status": "running"}
     try:
@@ -330,7 +330,7 @@ class RunIndex:
 
     def relabel(self, metric: MetricConfig) -> dict[str, Any]:
         """Per trial score/st/sr/second half/outcome code and per candidate its worst trial, as
-        :func:`pbss_engine.pipeline.score_candidates` computes them (same float operations)."""
+        :func:`pbss_engine.orchestration.run_folder.score_candidates` computes them (same float operations)."""
         st = np.maximum(0.0, 1.0 - self.tm / metric.pos_th)
         sr = np.maximum(0.0, 1.0 - self.rm / metric.rot_th)
         s = metric.w_t * st + metric.w_r * sr
@@ -400,7 +400,7 @@ class RunIndex:
 
     def agreement(self, outcomes: Sequence[str]) -> dict[str, Any] | None:
         """PBSS's candidate outcomes against a validated file's own labels, as ``agreement.json``
-        counts them (:func:`pbss_engine.validate.agreement_table`): the confusion table per outcome,
+        counts them (:func:`pbss_engine.orchestration.validate.agreement_table`): the confusion table per outcome,
         the agreement (good = success, unstable left out), the same with discovered as held, and the
         ids that disagree. None when the run's grasps carried no labels."""
         if self.file_labels is None:
@@ -748,7 +748,7 @@ class ReplaySource:
     """A run's scene, trial protocol and saved states, loaded once, to serve trials one at a time."""
 
     def __init__(self, index: RunIndex) -> None:
-        from pbss_engine.scene import load_scene
+        from pbss_engine.trials.scene import load_scene
         from pbss_viz.replay import StateReplayer
 
         self.index = index
@@ -926,7 +926,7 @@ def save_config(idx: RunIndex, metric: MetricConfig) -> Path:
 
 def apply_metric(idx: RunIndex, metric: MetricConfig) -> dict[str, Any]:
     """Write the re-labelled dataset as ``pbss rescore`` does (``<run>/rescored/``)."""
-    from pbss_engine.pipeline import rescore_run
+    from pbss_engine.orchestration.run_folder import rescore_run
 
     results, changes, seconds = rescore_run(idx.folder, metric, write=True)
     return {"written": [str(idx.folder / "rescored" / n) for n in ("results.json", "grasps.xml")],

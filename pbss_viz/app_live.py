@@ -9,7 +9,7 @@ paused, so nothing runs before the page shows it. One state at a time: memory st
 however long it runs.
 
 Every candidate whose trials all ran to their end is saved as it finishes into a new run folder
-beside the source run (``<run>-live-<n>``, written by :class:`pbss_engine.pipeline.RunFolder` as
+beside the source run (``<run>-live-<n>``, written by :class:`pbss_engine.orchestration.run_folder.RunFolder` as
 ``pbss run`` writes one: resumable parts while the session runs, the dataset and ``run.json`` when
 it stops), so the session appears in the runs list, live, and then as a finished run. Skipped
 candidates are not saved; a session that finished none leaves no folder.
@@ -29,7 +29,7 @@ import mujoco
 import numpy as np
 
 from pbss_engine.errors import InputError
-from pbss_engine.trial import TrialConfig
+from pbss_engine.trials.runner import TrialConfig
 from pbss_viz.palette import outcome_hex
 
 
@@ -117,7 +117,7 @@ class LiveSession:
     def _start_folder(self, source: Any, candidates: Sequence[Any], out: Path) -> None:
         """A run folder for the session: the source run's config, object, gripper and scene copy."""
         from pbss_engine.io.run_record import RunRecord
-        from pbss_engine.pipeline import Prepared, RunFolder
+        from pbss_engine.orchestration.run_folder import Prepared, RunFolder
 
         run: RunRecord = source.index.run
         cfg = replace(run.run_config(), out=str(out), mode="interactive")

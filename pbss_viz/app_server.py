@@ -463,9 +463,9 @@ def warm_imports() -> None:
     import mujoco  # noqa: F401
 
     import pbss_engine.config  # noqa: F401
-    import pbss_engine.pipeline  # noqa: F401
+    import pbss_engine.orchestration.run_folder  # noqa: F401
     import pbss_engine.sampling  # noqa: F401
-    import pbss_engine.scene  # noqa: F401
+    import pbss_engine.trials.scene  # noqa: F401
     import pbss_viz.replay  # noqa: F401
 
 

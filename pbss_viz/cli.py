@@ -46,7 +46,7 @@ def _metric(args: argparse.Namespace, run_dir: Path) -> Any:
     if not _metric_overridden(args):
         return None
     from pbss_engine.cli.args import metric_from_args
-    from pbss_engine.pipeline import load_run
+    from pbss_engine.orchestration.run_folder import load_run
 
     return metric_from_args(args, load_run(run_dir).config.metric)
 
@@ -582,7 +582,7 @@ def make_observer(args: argparse.Namespace, cfg: Any, reporter: Any = None) -> A
         obs.append(VideoObserver(args.video_trials, quiet=getattr(args, "quiet", False)))
     if not obs:
         return None
-    from pbss_engine.pipeline import FanoutObserver
+    from pbss_engine.orchestration.run_folder import FanoutObserver
 
     return obs[0] if len(obs) == 1 else FanoutObserver(obs)
 
@@ -594,8 +594,14 @@ def run_interactive(args: argparse.Namespace, cfg: Any) -> int:
     finished candidate is kept as a resumable part at once, so an interrupted session loses none
     (the same command resumes it; ``--force`` starts over)."""
     from pbss_engine.cli.output import describe_object
-    from pbss_engine.pipeline import RunFolder, default_out, load_inputs, prepare, score_candidates
-    from pbss_engine.scene import load_scene
+    from pbss_engine.orchestration.run_folder import (
+        RunFolder,
+        default_out,
+        load_inputs,
+        prepare,
+        score_candidates,
+    )
+    from pbss_engine.trials.scene import load_scene
 
     t_start = time.perf_counter()
     out = Path(getattr(args, "out", None) or cfg.out or default_out(cfg))

@@ -15,8 +15,8 @@ import mujoco
 import numpy as np
 import trimesh
 
-from pbss_engine.scene import GRIPPER_PREFIX, OBJECT_BODY
 from pbss_engine.transforms import quat_to_mat
+from pbss_engine.trials.scene import GRIPPER_PREFIX, OBJECT_BODY
 
 VISUAL_GROUPS = (0, 1, 2)  # gripper geoms (0, 1) and the object's visual mesh (2)
 HULL_GROUP = 3  # the object's convex hulls (collision only)

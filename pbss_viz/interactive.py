@@ -13,7 +13,7 @@ server here (``127.0.0.1`` only, a free port by default) serves the page, meshca
 the viewer's websocket (``/ws``, meshcat's msgpack commands) and a small JSON API
 (``GET /api/state``, ``POST /api/control``).
 
-Trials run through the simulator interface as every run's do (:meth:`pbss_engine.trial.TrialRunner.run_watched`:
+Trials run through the simulator interface as every run's do (:meth:`pbss_engine.trials.runner.TrialRunner.run_watched`:
 the same chunks, physics backend and trajectories, bit for bit); the states of each chunk's steps are
 then played back at the asked pace, one gate per step (so pause, step N, skip and jump act between
 two physics steps), the view rebuilt from the state (``mj_forward``: poses, contacts, forces). Each
@@ -46,10 +46,10 @@ import numpy as np
 from pbss_engine.errors import InputError, MissingDependencyError
 from pbss_engine.metric import MetricConfig, score_poses
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import Scene
 from pbss_engine.sim.interface import CONTROL_SPEC, STATE_SPEC, PhysicsBackend
 from pbss_engine.transforms import Pose
-from pbss_engine.trial import Trajectory, TrialConfig, TrialRunner
+from pbss_engine.trials.runner import Trajectory, TrialConfig, TrialRunner
+from pbss_engine.trials.scene import Scene
 from pbss_viz.geometry import VISUAL_GROUPS, scene_meshes, viewed_bodies
 from pbss_viz.palette import NEUTRAL, outcome_hex, outcome_rgb
 

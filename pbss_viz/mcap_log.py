@@ -38,11 +38,11 @@ from pbss_engine.config import RunConfig, to_jsonable
 from pbss_engine.errors import MissingDependencyError
 from pbss_engine.io.results import CandidateResult, count_outcomes
 from pbss_engine.metric import MetricConfig, Outcome
-from pbss_engine.pipeline import RunSummary
+from pbss_engine.orchestration.run_folder import RunSummary
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import Scene
 from pbss_engine.transforms import wxyz_to_xyzw
-from pbss_engine.trial import Trajectory
+from pbss_engine.trials.runner import Trajectory
+from pbss_engine.trials.scene import Scene
 from pbss_viz.geometry import HULL_GROUP, body_poses, scene_meshes, viewed_bodies
 from pbss_viz.palette import outcome_hex, outcome_rgb
 from pbss_viz.replay import RunReplay, StateReplayer, TrialView, interval_movement, running_scores
@@ -369,7 +369,7 @@ def write_mcap(replay: RunReplay, path: Path | str, trials: Sequence[TrialView] 
 
 
 class McapObserver:
-    """A :class:`pbss_engine.pipeline.RunObserver` writing the run to an MCAP file as it goes."""
+    """A :class:`pbss_engine.orchestration.run_folder.RunObserver` writing the run to an MCAP file as it goes."""
 
     def __init__(self, path: Path | str, *, contacts: bool = True) -> None:
         self.path = Path(path)

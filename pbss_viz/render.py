@@ -29,7 +29,7 @@ import numpy as np
 from pbss_engine.errors import InputError, MissingDependencyError, PbssError
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.progress import Reporter, task
-from pbss_engine.scene import Scene
+from pbss_engine.trials.scene import Scene
 from pbss_viz.palette import NEUTRAL, outcome_rgb
 from pbss_viz.replay import TrialView
 

@@ -2,7 +2,7 @@
 
 Everything a view shows comes from the run folder (``run.json``, ``candidates.json``,
 ``trajectories.npz``): nothing is re-simulated. Labels are re-computed from the saved poses with
-:func:`pbss_engine.pipeline.score_candidates`, so a replay under new thresholds shows the new
+:func:`pbss_engine.orchestration.run_folder.score_candidates`, so a replay under new thresholds shows the new
 outcomes.
 
 Contact points are not saved with a run (only per-finger counts and normal forces are). A replayed
@@ -26,10 +26,10 @@ from pbss_engine.errors import InputError
 from pbss_engine.io.results import CandidateResult
 from pbss_engine.io.run_record import RunRecord
 from pbss_engine.metric import MetricConfig, Outcome, Score, score_poses
-from pbss_engine.pipeline import load_run, score_candidates
+from pbss_engine.orchestration.run_folder import load_run, score_candidates
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import Scene, load_scene
-from pbss_engine.trial import CONTROL_SPEC, Trajectory, TrialConfig, TrialRunner
+from pbss_engine.trials.runner import CONTROL_SPEC, Trajectory, TrialConfig, TrialRunner
+from pbss_engine.trials.scene import Scene, load_scene
 from pbss_viz.palette import GROUPS, check_group
 
 

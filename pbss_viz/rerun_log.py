@@ -53,12 +53,12 @@ import numpy as np
 from pbss_engine.config import RunConfig, to_jsonable
 from pbss_engine.io.results import CandidateResult, count_outcomes
 from pbss_engine.metric import MetricConfig, Outcome
-from pbss_engine.pipeline import RunSummary
+from pbss_engine.orchestration.run_folder import RunSummary
 from pbss_engine.progress import Reporter, task
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import Scene
 from pbss_engine.transforms import wxyz_to_xyzw
-from pbss_engine.trial import Trajectory
+from pbss_engine.trials.runner import Trajectory
+from pbss_engine.trials.scene import Scene
 from pbss_viz.geometry import HULL_GROUP, body_poses, scene_meshes, viewed_bodies
 from pbss_viz.palette import NEUTRAL, outcome_rgb
 from pbss_viz.replay import RunReplay, StateReplayer, TrialView, interval_movement, running_scores
@@ -390,7 +390,7 @@ def save_rrd(replay: RunReplay, path: Path, trials: Sequence[TrialView] | None =
 
 
 class RerunObserver:
-    """A :class:`pbss_engine.pipeline.RunObserver` that logs a run as it goes.
+    """A :class:`pbss_engine.orchestration.run_folder.RunObserver` that logs a run as it goes.
 
     sink: an ``.rrd`` path, or a ``rerun+http://…/proxy`` URL of a live viewer.
     """

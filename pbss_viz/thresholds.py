@@ -2,7 +2,7 @@
 
 Each of ``pos_th``, ``rot_th`` and the score ``threshold`` is swept on its own, the others held at
 the run's values; every point re-labels the saved trajectories with
-:func:`pbss_engine.pipeline.score_candidates` (no simulation) and counts candidates per outcome and
+:func:`pbss_engine.orchestration.run_folder.score_candidates` (no simulation) and counts candidates per outcome and
 candidates whose outcome differs from the run's own labels. The result is a table (CSV, and rows
 for printing) and a PNG with one panel per threshold.
 """
@@ -20,7 +20,7 @@ import numpy as np
 from pbss_engine.errors import InputError
 from pbss_engine.io.results import CandidateResult, count_outcomes
 from pbss_engine.metric import MetricConfig, Outcome
-from pbss_engine.pipeline import score_candidates
+from pbss_engine.orchestration.run_folder import score_candidates
 from pbss_viz.palette import outcome_hex
 from pbss_viz.replay import RunReplay
 

@@ -18,7 +18,7 @@ _MUJOCO_LOG_IN_ROOT = (ROOT / "MUJOCO_LOG.TXT").exists()
 def pytest_configure(config: pytest.Config) -> None:
     """MuJoCo's log goes to a temporary folder for the session, in this process and in every
     ``pbss`` subprocess (through $PBSS_MUJOCO_LOG), never to MUJOCO_LOG.TXT in the working folder."""
-    from pbss_engine.mujoco_log import ENV, route_mujoco_log
+    from pbss_engine.sim.mujoco_log import ENV, route_mujoco_log
 
     if not os.environ.get(ENV):
         os.environ[ENV] = str(Path(tempfile.mkdtemp(prefix="pbss-test-mujoco-log-")) / "MUJOCO_LOG.TXT")

@@ -1,7 +1,7 @@
 """The slow reference for the simulator path: one trial stepped in plain Python with ``mj_step``.
 
 As mujoco's own ``rollout_test.py`` keeps ``py_rollout`` to check ``rollout`` against, the tests
-keep this stepper to check :class:`pbss_engine.trial.TrialRunner` (chunked ``Simulator.rollout``
+keep this stepper to check :class:`pbss_engine.trials.runner.TrialRunner` (chunked ``Simulator.rollout``
 calls, trials leaving the batch) against, bit for bit: the same protocol (``runner.initial_state``
 and ``runner.control_sequence``, so a runner that injects faults injects them here too), the same
 chunk boundaries (the release, then every ``record_every`` steps), a zero warm-start at every
@@ -22,7 +22,7 @@ import numpy as np
 from pbss_engine.sampling import Candidate
 from pbss_engine.sim.interface import CONTROL_SPEC, STATE_SPEC
 from pbss_engine.sim.mujoco_backend import clear_warnings, warning_reason
-from pbss_engine.trial import Trajectory, TrialRunner
+from pbss_engine.trials.runner import Trajectory, TrialRunner
 
 
 def stepwise(

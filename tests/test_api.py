@@ -23,7 +23,7 @@ def test_all_names_resolve() -> None:
 
 def test_engine_imports_no_viz() -> None:
     code = (
-        "import sys, pbss_engine, pbss_engine.pipeline, pbss_engine.cli, pbss_engine.evaluate\n"
+        "import sys, pbss_engine, pbss_engine.orchestration.run_folder, pbss_engine.cli, pbss_engine.eval.evaluate\n"
         "bad = [m for m in ('pbss_viz', 'rerun', 'meshcat', 'foxglove', 'cv2', 'imageio') if m in sys.modules]\n"
         "print(','.join(bad))"
     )

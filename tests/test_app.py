@@ -94,7 +94,7 @@ def test_a_run_being_written_updates_live(server: object, served: Path) -> None:
 
 
 def test_trials_rows_and_relabel_match_score_candidates(server: object, served: Path) -> None:
-    from pbss_engine.pipeline import load_run, score_candidates
+    from pbss_engine.orchestration.run_folder import load_run, score_candidates
 
     status, t = call(server, "/api/runs/labelled/trials")
     assert status == 200
@@ -134,7 +134,7 @@ def test_each_trial_says_why_and_a_discovered_one_whether_confirmed(tmp_path: Pa
     """A real run where most trials move (the demo mug, heavy and slippery): each row's reason and its
     numbers are results.json's, and a discovered candidate carries its confirmation link."""
     from pbss_engine.config import load_config
-    from pbss_engine.demo import demo_object
+    from pbss_engine.mesh.demo import demo_object
     from pbss_engine.orchestration import stages
     from pbss_viz.app_data import index_run
 
@@ -159,7 +159,7 @@ def test_relabel_is_exact_on_a_bigger_sweep(served: Path) -> None:
     """The vectorised re-label gives score_candidates' outcomes and scores bit for bit."""
     import numpy as np
 
-    from pbss_engine.pipeline import load_run, score_candidates
+    from pbss_engine.orchestration.run_folder import load_run, score_candidates
     from pbss_viz.app_data import index_run
 
     idx = index_run(served / "box")
@@ -315,8 +315,8 @@ def make_validated_run(root: Path, cache_dir: Path) -> Path:
     from test_interchange import write_acronym_h5
     from test_validate import BOX, CASES
 
-    from pbss_engine.interchange import read_grasps
-    from pbss_engine.validate import validate_poses
+    from pbss_engine.io.interchange import read_grasps
+    from pbss_engine.orchestration.validate import validate_poses
 
     (root / "meshes").mkdir(parents=True, exist_ok=True)
     trimesh.creation.box(BOX).export(root / "meshes" / "box.obj")

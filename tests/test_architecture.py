@@ -147,7 +147,7 @@ MODULES = module_files(ROOT, PACKAGES)
 
 
 def test_the_graph_sees_every_module_and_its_deferred_imports() -> None:
-    assert {"pbss_engine.pipeline", "pbss_engine.cli", "pbss_engine.cli.args", "pbss_viz.cli",
+    assert {"pbss_engine.orchestration.run_folder", "pbss_engine.cli", "pbss_engine.cli.args", "pbss_viz.cli",
             "pbss_ros.commands", "grippers"} <= set(GRAPH)
     assert "pbss_engine.cli.progress" in GRAPH["pbss_engine.cli.args"]  # a function-level import
     assert {"pbss_viz.commands", "pbss_ros.commands"} <= GRAPH[LOADER]  # the plugin edges
@@ -218,3 +218,69 @@ def test_no_cycle_in_a_one_way_package(tmp_path: Path) -> None:
 def test_relative_and_attribute_imports_resolve_to_the_module(tmp_path: Path, text: str) -> None:
     root = _package(tmp_path, {"pkg/__init__.py": "", "pkg/a.py": text, "pkg/b.py": "y = 1\n"})
     assert import_graph(root, ("pkg",))["pkg.a"] == {"pkg.b"}
+
+
+# -- the stages: the engine drawn as layers, arrows pointing down only ------------------------------
+
+# lowest first; a module may import modules of its own stage and of the stages before it. A stage is
+# a subpackage of pbss_engine or a top-level module; ``metric.movement`` (the paper's score, which
+# trials use to stop decided trials) sits below trials, the rest of ``metric`` (extension metrics,
+# which read trajectories) above them. docs/architecture.md draws the same list.
+STAGES = (
+    "errors", "transforms", "progress", "fileio", "cache",  # cross-cutting
+    "sim",  # the simulator interface and its backends
+    "metric.movement",  # the paper's movement score
+    "mesh", "gripper", "sampling",  # the inputs and candidates
+    "trials",  # scene, protocol, runner: candidates -> trajectories
+    "metric",  # extension metrics over trajectories
+    "config",  # the run configuration (every stage's options)
+    "io",  # every file format
+    "orchestration",  # a run and a batch through the stages, where trials run
+    "eval",  # evaluation of finished runs
+    "api",  # the Python API
+    "cli",  # the command line
+)
+
+
+def stage_of(module: str) -> str | None:
+    """The stage of an engine module (None for the package root, a lazy facade of every stage)."""
+    parts = module.split(".")
+    if parts[0] != "pbss_engine" or len(parts) == 1:
+        return None
+    if ".".join(parts[1:3]) in STAGES:
+        return ".".join(parts[1:3])
+    return parts[1]
+
+
+def test_every_engine_module_has_a_stage() -> None:
+    missing = sorted(m for m in MODULES if stage_of(m) not in (*STAGES, None))
+    assert not missing, f"modules outside the stages of {__name__}.STAGES (add the stage where it belongs): {missing}"
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[str]:
+    """Every import of a module from a stage above its own, as ``a (stage) -> b (stage)``."""
+    rank = {s: i for i, s in enumerate(STAGES)}
+    out = []
+    for m, ts in graph.items():
+        sm = stage_of(m)
+        for t in ts:
+            st = stage_of(t)
+            if sm in rank and st in rank and rank[st] > rank[sm]:
+                out.append(f"{m} ({sm}) -> {t} ({st})")
+    return sorted(out)
+
+
+def test_the_stages_import_downwards_only() -> None:
+    bad = upward_imports(GRAPH)
+    assert not bad, "imports up the stages (docs/architecture.md):\n" + "\n".join(bad)
+
+
+def test_the_stage_check_finds_an_upward_import() -> None:
+    graph = {"pbss_engine.mesh.load": {"pbss_engine.trials.scene", "pbss_engine.errors"},
+             "pbss_engine.trials.runner": {"pbss_engine.metric.movement"},
+             "pbss_engine.metric.movement": {"pbss_engine.metric.hold"}}
+    assert upward_imports(graph) == [
+        "pbss_engine.mesh.load (mesh) -> pbss_engine.trials.scene (trials)",
+        "pbss_engine.metric.movement (metric.movement) -> pbss_engine.metric.hold (metric)",
+    ]
+    assert stage_of("pbss_engine") is None and stage_of("pbss_engine.cli.commands.run") == "cli"

@@ -26,8 +26,8 @@ import trimesh
 from conftest import PARALLEL_JAW_MJCF
 from pbss_engine.config import load_config
 from pbss_engine.errors import ConfigError, GripperError, MeshError
-from pbss_engine.gripper import load_gripper
-from pbss_engine.mesh import check_fits_gripper, load_mesh
+from pbss_engine.gripper.registry import load_gripper
+from pbss_engine.mesh.load import check_fits_gripper, load_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -312,7 +312,7 @@ def test_broken_gripper_mjcf_is_one_line(case: str, real: bool, tmp_path: Path,
 
 
 def test_missing_standard_parts_are_named(tmp_path: Path) -> None:
-    from pbss_engine.gripper import _measured
+    from pbss_engine.gripper.registry import _measured
 
     with pytest.raises(GripperError, match=r"missing body 'g_ref'.*lift_actuator.*franka_hand.xml"):
         _measured("x", "x", "x.xml", ONE_FINGER, 1.0)
@@ -376,7 +376,7 @@ def _textured_ply(tmp: Path) -> Path:
 def test_every_accepted_format_loads(tmp_path: Path) -> None:
     """OBJ (with a material and texture), STL, PLY (with a texture), OFF and GLB; and an OBJ whose
     text is not UTF-8."""
-    from pbss_engine.mesh import MESH_SUFFIXES
+    from pbss_engine.mesh.load import MESH_SUFFIXES
 
     box = trimesh.creation.box((0.04, 0.03, 0.05))
     files = [_save(box, tmp_path / f"box{suffix}") for suffix in MESH_SUFFIXES]
@@ -439,7 +439,7 @@ def _save(mesh: trimesh.Trimesh, p: Path) -> Path:
 @pytest.mark.slow
 def test_shared_meshes_load_with_the_default_policy() -> None:
     from conftest import data_path
-    from pbss_engine.demo import demo_mesh
+    from pbss_engine.mesh.demo import demo_mesh
 
     files = sorted(data_path("egad_eval").glob("*.obj")) + sorted(data_path("ycb").glob("*.obj"))
     assert len(files) >= 40

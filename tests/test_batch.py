@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from pbss_engine import batch
 from pbss_engine.config import load_config
 from pbss_engine.errors import InputError, MissingDependencyError
 from pbss_engine.io.grasps import read_grasps_h5, read_grasps_xml
 from pbss_engine.io.trajectories import load_trajectories
+from pbss_engine.orchestration import batch
 from pbss_engine.orchestration.executors import ThreadExecutor, make_executor
 
 pytestmark = pytest.mark.slow  # whole batches, Ray, SIGKILL: ~60 s
@@ -301,7 +301,7 @@ def test_ray_workers_log_mujoco_warnings_where_the_driver_does(tmp_path: Path, c
     """A Ray worker runs in the driver's working folder: its MuJoCo warnings (here a 64 mg box on
     1e8 N/m contacts blows up) go to $PBSS_MUJOCO_LOG as the driver's do, not to MUJOCO_LOG.TXT there."""
     pytest.importorskip("ray")
-    from pbss_engine.mujoco_log import ENV
+    from pbss_engine.sim.mujoco_log import ENV
 
     work = tmp_path / "work"
     work.mkdir()

@@ -19,9 +19,10 @@ import trimesh
 
 from pbss_engine.cache import key_lock, manifest_bytes, npz_bytes, verify
 from pbss_engine.errors import CacheError
-from pbss_engine.gripper import load_gripper
-from pbss_engine.mesh import DecompositionConfig, decompose, decomposition_key, object_from_trimesh
-from pbss_engine.scene import load_scene, prepare_scene
+from pbss_engine.gripper.registry import load_gripper
+from pbss_engine.mesh.decompose import DecompositionConfig, decompose, decomposition_key
+from pbss_engine.mesh.load import object_from_trimesh
+from pbss_engine.trials.scene import load_scene, prepare_scene
 
 BOX = object_from_trimesh(trimesh.creation.box((0.04, 0.03, 0.05)), name="box")
 DEC = DecompositionConfig(resolution=20, mcts_iterations=20, mcts_nodes=5, max_convex_hull=8)
@@ -90,7 +91,7 @@ def test_corrupt_scene_entry_is_rebuilt(built: tuple[Path, Path, dict[str, bytes
                                         caplog: pytest.LogCaptureFixture) -> None:
     cache, folder, before = built
     damage(folder / name, how)
-    with caplog.at_level(logging.WARNING, logger="pbss_engine.scene"):
+    with caplog.at_level(logging.WARNING, logger="pbss_engine.trials.scene"):
         s = prepare_scene(BOX, GRIPPER, decomposition=DEC, cache_dir=cache)
     assert not s.cached and s.decomposition_cached  # rebuilt from the (intact) cached hulls
     warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]

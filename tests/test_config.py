@@ -87,7 +87,7 @@ def test_the_command_line_offers_the_configs_choices() -> None:
 
 
 def test_a_batch_objects_state_is_an_enum() -> None:
-    from pbss_engine.batch import ObjectState, ObjectStatus
+    from pbss_engine.orchestration.batch import ObjectState, ObjectStatus
 
     st = ObjectStatus("a", "/a.obj", ObjectState.FAILED, error="x")
     assert st.to_json()["status"] == "failed"

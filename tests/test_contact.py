@@ -1,4 +1,4 @@
-"""The contact model against analytic friction limits (a pinched plate, :mod:`pbss_engine.contact_probe`)."""
+"""The contact model against analytic friction limits (a pinched plate, :mod:`pbss_engine.trials.contact_probe`)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pbss_engine.contact_probe import creep, mean_radius, pinched_plate, slip_torque
-from pbss_engine.gripper import load_gripper
-from pbss_engine.scene import PhysicsConfig
+from pbss_engine.gripper.registry import load_gripper
+from pbss_engine.trials.contact_probe import creep, mean_radius, pinched_plate, slip_torque
+from pbss_engine.trials.scene import PhysicsConfig
 
 FRANKA = load_gripper("franka_hand")
 F_LIMIT = 2 * PhysicsConfig().object_friction * FRANKA.force_n  # Coulomb: two pads, μ·F each [N]

@@ -11,7 +11,7 @@ import pytest
 
 from pbss_engine.cache import ZIP_DATE
 from pbss_engine.config import load_config
-from pbss_engine.demo import demo_object
+from pbss_engine.mesh.demo import demo_object
 from pbss_engine.orchestration import stages
 
 pytestmark = pytest.mark.slow  # four demo-mug runs: ~9 s

@@ -13,8 +13,9 @@ import trimesh
 
 from pbss_engine.cli import main
 from pbss_engine.errors import InputError
-from pbss_engine.eval_centring import PadBox, extreme_y, off_centring, pad_box
-from pbss_engine.eval_robustness import (
+from pbss_engine.eval.centring import PadBox, extreme_y, off_centring, pad_box
+from pbss_engine.eval.evaluate import box_stats, time_per_grasp
+from pbss_engine.eval.robustness import (
     DEFAULT_PERTURBATIONS,
     Perturbation,
     noisy_candidate,
@@ -22,7 +23,7 @@ from pbss_engine.eval_robustness import (
     perturbed_trial,
     robustness,
 )
-from pbss_engine.eval_similarity import (
+from pbss_engine.eval.similarity import (
     SimilarityConfig,
     analytic_grasps,
     grasp_similarity,
@@ -32,15 +33,15 @@ from pbss_engine.eval_similarity import (
     rotation_distance,
     shape_mesh,
 )
-from pbss_engine.evaluate import box_stats, time_per_grasp
-from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.gripper.registry import Gripper, load_gripper
 from pbss_engine.io.grasps import Grasp, GraspKind, read_grasps_xml, write_grasps_xml
-from pbss_engine.mesh import DecompositionConfig, object_from_trimesh
+from pbss_engine.mesh.decompose import DecompositionConfig
+from pbss_engine.mesh.load import object_from_trimesh
 from pbss_engine.metric import MetricConfig
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import PhysicsConfig
 from pbss_engine.transforms import Pose, axis_angle_quat, quat_mul, quat_to_mat
-from pbss_engine.trial import TrialConfig
+from pbss_engine.trials.runner import TrialConfig
+from pbss_engine.trials.scene import PhysicsConfig
 
 CUBE = "box:0.04x0.04x0.04"
 
@@ -371,8 +372,8 @@ def test_pbss_eval_input_errors(cube_run: tuple[Path, Path], tmp_path: Path, cap
 
 
 def test_in_hand_is_a_physical_criterion() -> None:
-    from pbss_engine.eval_robustness import in_hand
-    from pbss_engine.trial import Trajectory
+    from pbss_engine.eval.robustness import in_hand
+    from pbss_engine.trials.runner import Trajectory
 
     def traj(dz: float, angle_deg: float, fell: bool = False) -> Trajectory:
         q = np.array([np.cos(np.radians(angle_deg) / 2), np.sin(np.radians(angle_deg) / 2), 0.0, 0.0])

@@ -128,7 +128,7 @@ mujoco.mj_step(m, d)  # "Nan, Inf or huge value in QVEL": a warning MuJoCo logs
 
 def test_mujoco_warnings_in_the_test_session_go_to_the_session_log(tmp_path: Path,
                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
-    from pbss_engine.mujoco_log import ENV
+    from pbss_engine.sim.mujoco_log import ENV
 
     log = Path(os.environ[ENV])
     before = log.read_text() if log.exists() else ""
@@ -141,7 +141,7 @@ def test_mujoco_warnings_in_the_test_session_go_to_the_session_log(tmp_path: Pat
 def test_pbss_sends_mujoco_s_log_to_a_temporary_folder(tmp_path: Path) -> None:
     """``pbss`` (here its ``main``, then a MuJoCo warning) leaves no MUJOCO_LOG.TXT where it was
     started; the log is in <tempdir>/pbss-<uid>/, or at $PBSS_MUJOCO_LOG when that is set."""
-    from pbss_engine.mujoco_log import ENV
+    from pbss_engine.sim.mujoco_log import ENV
 
     code = "from pbss_engine.cli import main\nmain(['grippers', '--json'])\n" + _UNSTABLE
     tmpdir = tmp_path / "tmp"

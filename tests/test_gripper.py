@@ -9,7 +9,7 @@ import pytest
 from conftest import data_path
 from grippers import GRIPPER_DIR
 from pbss_engine.errors import GripperError
-from pbss_engine.gripper import (
+from pbss_engine.gripper.registry import (
     CTRL_CLOSED,
     CTRL_OPEN,
     FINGER_ACTUATOR,
@@ -51,7 +51,7 @@ def test_builtin_facts_come_from_the_file(name: str) -> None:
 
 
 def test_a_new_gripper_is_one_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from pbss_engine import gripper as gmod
+    from pbss_engine.gripper import registry as gmod
 
     xml = (GRIPPER_DIR / "franka_hand.xml").read_text()
     mine = xml.replace('data="Franka Emika Panda Hand"', 'data="my strong hand"').replace(

@@ -63,7 +63,7 @@ def test_every_command_has_a_description() -> None:
 
 
 def test_material_lists_its_presets() -> None:
-    from pbss_engine.mesh import MATERIALS
+    from pbss_engine.mesh.load import MATERIALS
 
     run = _commands(PARSER)["run"]
     material = next(a for a in run._actions if "--material" in a.option_strings)

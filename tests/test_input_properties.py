@@ -23,8 +23,8 @@ from hypothesis import strategies as st
 from conftest import PARALLEL_JAW_MJCF
 from pbss_engine.config import RunConfig, from_dict, load_config
 from pbss_engine.errors import PbssError
-from pbss_engine.gripper import Gripper, load_gripper
-from pbss_engine.mesh import BODIES_POLICIES, ObjectMesh, check_fits_gripper, load_mesh
+from pbss_engine.gripper.registry import Gripper, load_gripper
+from pbss_engine.mesh.load import BODIES_POLICIES, ObjectMesh, check_fits_gripper, load_mesh
 
 SETTINGS = settings(derandomize=True, deadline=None, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

@@ -155,7 +155,7 @@ def test_hub_session_waits_until_a_viewer_connects(runs: dict[str, Path]) -> Non
 
 
 def test_run_mode_interactive_saves_a_run_folder(runs: dict[str, Path], tmp_path: Path) -> None:
-    from pbss_engine.pipeline import load_run
+    from pbss_engine.orchestration.run_folder import load_run
     from pbss_viz.replay import load_replay
 
     mesh = runs["run"].parent / "box.obj"
@@ -182,7 +182,7 @@ def test_run_mode_interactive_saves_a_run_folder(runs: dict[str, Path], tmp_path
 
 
 def test_interactive_wait_timeout_starts_without_a_browser(runs: dict[str, Path]) -> None:
-    from pbss_engine.pipeline import load_run
+    from pbss_engine.orchestration.run_folder import load_run
 
     ids = [c.id for c in load_run(runs["run"]).candidates[:1]]
     t0 = time.monotonic()
@@ -216,7 +216,7 @@ def test_session_runs_the_batched_physics_and_shows_its_states(runs: dict[str, P
     from reference_stepper import stepwise
 
     from pbss_engine.errors import ConfigError
-    from pbss_engine.trial import TrialRunner
+    from pbss_engine.trials.runner import TrialRunner
     from pbss_viz.interactive import Controller, InteractiveSession
     from pbss_viz.replay import load_replay
 

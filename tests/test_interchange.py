@@ -27,9 +27,9 @@ import numpy as np
 import pytest
 
 from pbss_engine.errors import InputError
-from pbss_engine.frames import check_transforms, from_gref, gripper_frames, to_gref
-from pbss_engine.gripper import load_gripper, pad_midpoint
-from pbss_engine.interchange import detect_format, read_grasps
+from pbss_engine.gripper.frames import check_transforms, from_gref, gripper_frames, to_gref
+from pbss_engine.gripper.registry import load_gripper, pad_midpoint
+from pbss_engine.io.interchange import detect_format, read_grasps
 from pbss_engine.transforms import mat_to_quat, quat_to_mat
 
 PANDA_TCP = 0.1034  # m: the pad midpoint along the Panda hand frame's +Z
@@ -265,7 +265,7 @@ def test_non_rigid_and_nan_transforms_are_refused() -> None:
 
 
 def test_relative_mesh_path(tmp_path: Path) -> None:
-    from pbss_engine.interchange import relative_mesh_path
+    from pbss_engine.io.interchange import relative_mesh_path
 
     (tmp_path / "m" / "Mug").mkdir(parents=True)
     mesh = tmp_path / "m" / "Mug" / "a.obj"

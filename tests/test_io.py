@@ -13,9 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pbss_engine import pipeline
 from pbss_engine.config import load_config
-from pbss_engine.demo import demo_object
 from pbss_engine.errors import InputError
 from pbss_engine.io.candidates import candidate_records, load_candidates, save_candidates
 from pbss_engine.io.confirmations import load_confirmations, save_confirmations
@@ -41,10 +39,12 @@ from pbss_engine.io.run_record import (
     write_run_record,
 )
 from pbss_engine.io.trajectories import load_trajectories, save_trajectories
+from pbss_engine.mesh.demo import demo_object
 from pbss_engine.metric import Explanation, MetricConfig, Outcome, Reason, Score
+from pbss_engine.orchestration import run_folder as pipeline
 from pbss_engine.sampling import Candidate, SamplerConfig
 from pbss_engine.transforms import Pose
-from pbss_engine.trial import Trajectory
+from pbss_engine.trials.runner import Trajectory
 
 RNG_SEED = 7
 

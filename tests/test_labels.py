@@ -10,14 +10,16 @@ import numpy as np
 import pytest
 import trimesh
 
-from pbss_engine import cli, pipeline
+from pbss_engine import cli
 from pbss_engine.config import load_config
-from pbss_engine.demo import demo_mesh, demo_object, real_mug_mesh
 from pbss_engine.errors import MeshError
-from pbss_engine.gripper import load_gripper
+from pbss_engine.gripper.registry import load_gripper
 from pbss_engine.io.grasps import read_grasps_h5, read_grasps_xml
-from pbss_engine.mesh import mass_properties, mass_trust, object_from_trimesh
+from pbss_engine.mesh.demo import demo_mesh, demo_object, real_mug_mesh
+from pbss_engine.mesh.load import object_from_trimesh
+from pbss_engine.mesh.mass import mass_properties, mass_trust
 from pbss_engine.metric import HELD_M, HELD_RAD, Outcome, Reason, explain
+from pbss_engine.orchestration import run_folder as pipeline
 from pbss_engine.orchestration import stages
 from pbss_engine.transforms import axis_angle_quat
 
@@ -282,9 +284,9 @@ def test_a_shake_after_the_hold_dips_the_hand_and_records_it(cache_dir: Path) ->
     from dataclasses import replace
 
     from pbss_engine.sampling import Candidate
-    from pbss_engine.scene import prepare_scene
     from pbss_engine.transforms import Pose
-    from pbss_engine.trial import TrialConfig, TrialRunner
+    from pbss_engine.trials.runner import TrialConfig, TrialRunner
+    from pbss_engine.trials.scene import prepare_scene
 
     gripper = load_gripper("franka_hand")
     obj = object_from_trimesh(trimesh.creation.box((0.04, 0.04, 0.04)), name="box40")

@@ -11,17 +11,16 @@ import trimesh
 
 from conftest import data_path
 from pbss_engine.errors import ConfigError, MeshError
-from pbss_engine.gripper import load_gripper
-from pbss_engine.mesh import (
+from pbss_engine.gripper.registry import load_gripper
+from pbss_engine.mesh.decompose import (
     DecompositionConfig,
     convexity,
     decompose,
     decomposition_key,
     effective_decomposition,
-    load_mesh,
-    mass_properties,
-    object_from_trimesh,
 )
+from pbss_engine.mesh.load import load_mesh, object_from_trimesh
+from pbss_engine.mesh.mass import mass_properties
 
 
 def _pbss(*args: str, env_cache: Path) -> subprocess.CompletedProcess[str]:
@@ -142,7 +141,7 @@ def test_simplified_input_decomposes_fewer_faces(tmp_path: Path) -> None:
     faces = len(ring.mesh.faces)
     coarse = DecompositionConfig(simplify_faces=faces, mcts_iterations=20, mcts_nodes=5)
     assert effective_decomposition(ring, coarse) == DecompositionConfig(mcts_iterations=20, mcts_nodes=5, convex_ratio=0.0)
-    from pbss_engine.mesh import _coacd_input
+    from pbss_engine.mesh.decompose import _coacd_input
 
     fine = DecompositionConfig(simplify_faces=faces // 2, mcts_iterations=20, mcts_nodes=5)
     simple = _coacd_input(ring, fine)
@@ -156,7 +155,7 @@ def test_vhacd_decomposes_a_ring_into_hulls_covering_it(tmp_path: Path) -> None:
     """method "vhacd": a ring comes out as several closed convex parts whose volume is the ring's
     within 25 %, cached under its own key; CoACD's keys do not name the V-HACD fields."""
     pytest.importorskip("vhacdx")  # the optional extra '.[vhacd]'
-    from pbss_engine.mesh import decomposition_fields
+    from pbss_engine.mesh.decompose import decomposition_fields
 
     ring = object_from_trimesh(trimesh.creation.annulus(r_min=0.02, r_max=0.03, height=0.02, sections=64),
                                name="ring")

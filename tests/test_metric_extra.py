@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import trimesh
 
-from pbss_engine import pipeline
 from pbss_engine.config import load_config
 from pbss_engine.errors import ConfigError
 from pbss_engine.metric import (
@@ -29,8 +28,9 @@ from pbss_engine.metric import (
     unregister_metric,
 )
 from pbss_engine.metric.hold import HoldSlip, hold_records
-from pbss_engine.scene import PhysicsConfig
-from pbss_engine.trial import Trajectory, TrialConfig
+from pbss_engine.orchestration import run_folder as pipeline
+from pbss_engine.trials.runner import Trajectory, TrialConfig
+from pbss_engine.trials.scene import PhysicsConfig
 
 # -- hold_slip against analytic motions ---------------------------------------------------------------
 
@@ -270,7 +270,7 @@ def test_extra_metrics_in_grasps_npz_and_h5(runs: dict[str, Path]) -> None:
 
 @pytest.mark.slow
 def test_extra_metrics_in_the_export_formats(runs: dict[str, Path], tmp_path: Path) -> None:
-    from pbss_engine.interchange import export_run
+    from pbss_engine.io.interchange import export_run
 
     res = json.loads((runs["extra"] / "results.json").read_text())["candidates"]
     h5 = export_run(runs["extra"], "acronym", tmp_path / "a.h5")

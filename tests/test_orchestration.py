@@ -15,14 +15,14 @@ from pathlib import Path
 import pytest
 import trimesh
 
-from pbss_engine import batch
 from pbss_engine.cli import _plugins, build_parser
 from pbss_engine.cli.args import deprecated_where, run_config
 from pbss_engine.config import load_config
 from pbss_engine.io.trajectories import load_trajectories
+from pbss_engine.orchestration import batch
 from pbss_engine.orchestration.executors import ProcessExecutor, SimScene, WorkerDied, make_executor
+from pbss_engine.orchestration.run_folder import load_run
 from pbss_engine.orchestration.stages import run_pipeline, unit_size
-from pbss_engine.pipeline import load_run
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = {"gripper": "franka_hand", "max_candidates": 12, "sampler.num_samples": 50, "trial.batch_size": 8,

@@ -11,10 +11,10 @@ import trimesh
 
 from pbss_engine.config import load_config
 from pbss_engine.errors import GripperError
-from pbss_engine.frames import gripper_frames
-from pbss_engine.gripper import load_gripper
+from pbss_engine.gripper.frames import gripper_frames
+from pbss_engine.gripper.parallel_jaw import JawDimensions, parallel_jaw_mjcf, write_parallel_jaw
+from pbss_engine.gripper.registry import load_gripper
 from pbss_engine.orchestration import stages
-from pbss_engine.parallel_jaw import JawDimensions, parallel_jaw_mjcf, write_parallel_jaw
 
 
 @pytest.mark.parametrize("dims", [JawDimensions(0.02, 0.01, 0.05, 0.08, 70.0),

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from pbss_engine import pipeline
 from pbss_engine.config import load_config
 from pbss_engine.errors import Cancelled, ConfigError, InputError
 from pbss_engine.io.grasps import read_grasps_xml
 from pbss_engine.io.trajectories import load_trajectories
 from pbss_engine.metric import MetricConfig
+from pbss_engine.orchestration import run_folder as pipeline
 from pbss_engine.orchestration import stages
 from pbss_engine.progress import ProgressReporter
 
@@ -198,7 +198,7 @@ def test_egad_run_writes_good_grasps(gripper: str, cache_dir: Path, tmp_path: Pa
 
 
 def test_demo_mug_has_inner_and_outer_grasps(cache_dir: Path, tmp_path: Path) -> None:
-    from pbss_engine.demo import demo_object
+    from pbss_engine.mesh.demo import demo_object
 
     path = demo_object(tmp_path)
     cfg = load_config(None, {"object": str(path), "gripper": "franka_hand", "max_candidates": 60, "seed": 1})

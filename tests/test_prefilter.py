@@ -10,14 +10,20 @@ import numpy as np
 import pytest
 import trimesh
 
-from pbss_engine import pipeline
 from pbss_engine.config import load_config
 from pbss_engine.errors import ConfigError
-from pbss_engine.gripper import load_gripper
+from pbss_engine.gripper.registry import load_gripper
 from pbss_engine.io.candidates import load_candidates
+from pbss_engine.orchestration import run_folder as pipeline
 from pbss_engine.orchestration import stages
-from pbss_engine.prefilter import ObjectPhysics, PrefilterConfig, reason_kind, screen, surface_samples
 from pbss_engine.sampling import Candidate
+from pbss_engine.sampling.prefilter import (
+    ObjectPhysics,
+    PrefilterConfig,
+    reason_kind,
+    screen,
+    surface_samples,
+)
 from pbss_engine.transforms import Pose, axis_angle_quat
 
 BOX = trimesh.creation.box((0.04, 0.04, 0.04))

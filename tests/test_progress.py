@@ -86,7 +86,7 @@ def test_disabled_reporter_prints_nothing() -> None:
 
 def test_the_sampler_says_when_its_kernels_compile(monkeypatch: pytest.MonkeyPatch) -> None:
     from pbss_engine import sampling
-    from pbss_engine.gripper import load_gripper
+    from pbss_engine.gripper.registry import load_gripper
     from pbss_engine.sampling import SamplerConfig, sample_candidates
 
     mesh = trimesh.creation.box((0.04, 0.03, 0.05))

@@ -31,8 +31,8 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
-from pbss_engine.frames import from_gref, gripper_frames  # noqa: E402
-from pbss_engine.gripper import load_gripper  # noqa: E402
+from pbss_engine.gripper.frames import from_gref, gripper_frames  # noqa: E402
+from pbss_engine.gripper.registry import load_gripper  # noqa: E402
 from pbss_engine.transforms import Pose  # noqa: E402
 from pbss_ros.client import PbssClient  # noqa: E402
 from pbss_ros.node import LATCHED_QOS, PbssNode  # noqa: E402
@@ -202,7 +202,7 @@ def test_validate_five_given_poses(client: PbssClient, generated: dict[str, Any]
     assert [x["outcome"] for x in res[:3]] == ["good"] * 3
     assert res[3]["outcome"] == "fall" and res[4]["outcome"] in ("fall", "bad")
     assert all(0.0 <= x["score"] <= 1.0 for x in res)
-    from pbss_engine.validate import validate_poses
+    from pbss_engine.orchestration.validate import validate_poses
 
     mats = np.array([Pose.from_json(p).as_matrix() for p in poses])
     ref = validate_poses(mats, object_path=box, gripper="franka_hand", out=tmp_path / "cli", cache_dir=cache_dir)

@@ -37,8 +37,8 @@ def req(box: Path, **over: Any) -> str:
 
 
 def test_engine_and_the_ros_layers_plain_parts_never_import_ros() -> None:
-    code = ("import sys, pbss_engine, pbss_engine.cli as c, pbss_engine.pipeline, pbss_engine.validate, "
-            "pbss_engine.batch, pbss_engine.parallel_jaw; c.build_parser(c._plugins()); "
+    code = ("import sys, pbss_engine, pbss_engine.cli as c, pbss_engine.orchestration.run_folder, pbss_engine.orchestration.validate, "
+            "pbss_engine.orchestration.batch, pbss_engine.gripper.parallel_jaw; c.build_parser(c._plugins()); "
             "import pbss_ros.commands, pbss_ros.protocol, pbss_ros.jobs, pbss_ros.network; "
             "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
             "('rclpy', 'rosidl_parser', 'std_msgs', 'geometry_msgs', 'visualization_msgs', 'action_msgs')); "

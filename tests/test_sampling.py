@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from pbss_engine.demo import demo_mesh
 from pbss_engine.errors import ConfigError, InputError
-from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.gripper.registry import Gripper, load_gripper
 from pbss_engine.io.candidates import load_candidates, save_candidates
-from pbss_engine.mesh import load_mesh
+from pbss_engine.mesh.demo import demo_mesh
+from pbss_engine.mesh.load import load_mesh
 from pbss_engine.sampling import (
     Candidate,
     SamplerConfig,

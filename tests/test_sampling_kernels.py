@@ -15,8 +15,8 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from pbss_engine.demo import demo_mesh
-from pbss_engine.gripper import load_gripper
+from pbss_engine.gripper.registry import load_gripper
+from pbss_engine.mesh.demo import demo_mesh
 from pbss_engine.sampling import SamplerConfig, local_frames, surface_cloud
 from pbss_engine.sampling.cloud import nearest_per_voxel, normal_moments
 from pbss_engine.sampling.hand import BinGrid, Crop, Hands, hands, mode_geometry, rotations

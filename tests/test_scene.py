@@ -10,12 +10,12 @@ import pytest
 import trimesh
 from reference_stepper import stepwise
 
-from pbss_engine.gripper import gripper_names, load_gripper
-from pbss_engine.mesh import object_from_trimesh
+from pbss_engine.gripper.registry import gripper_names, load_gripper
+from pbss_engine.mesh.load import object_from_trimesh
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import PhysicsConfig, prepare_scene
 from pbss_engine.transforms import Pose
-from pbss_engine.trial import TrialConfig, TrialRunner
+from pbss_engine.trials.runner import TrialConfig, TrialRunner
+from pbss_engine.trials.scene import PhysicsConfig, prepare_scene
 
 BOX = object_from_trimesh(trimesh.creation.box((0.04, 0.04, 0.04)), name="box40")
 

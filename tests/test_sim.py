@@ -11,19 +11,19 @@ import pytest
 import trimesh
 
 from pbss_engine.config import RunConfig, load_config
-from pbss_engine.demo import demo_object
 from pbss_engine.errors import ConfigError
-from pbss_engine.gripper import load_gripper
-from pbss_engine.mesh import object_from_trimesh
-from pbss_engine.pipeline import load_inputs, run_candidates, score_candidates
+from pbss_engine.gripper.registry import load_gripper
+from pbss_engine.mesh.demo import demo_object
+from pbss_engine.mesh.load import object_from_trimesh
+from pbss_engine.orchestration.run_folder import load_inputs, run_candidates, score_candidates
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import Scene, prepare_scene
 from pbss_engine.sim.backends import make_simulator
 from pbss_engine.sim.interface import PhysicsBackend
 from pbss_engine.sim.mujoco_backend import MujocoSimulator
 from pbss_engine.sim.settle import settle
 from pbss_engine.transforms import Pose
-from pbss_engine.trial import GRAVITY_SETS, RunnerCache, TrialConfig, TrialRunner
+from pbss_engine.trials.runner import GRAVITY_SETS, RunnerCache, TrialConfig, TrialRunner
+from pbss_engine.trials.scene import Scene, prepare_scene
 
 BOX = object_from_trimesh(trimesh.creation.box((0.04, 0.04, 0.04)), name="box40")
 WARP_OPT_IN = "PBSS_WARP_TESTS"  # the Warp kernels compile for minutes on a clean machine

@@ -11,16 +11,16 @@ import pytest
 import trimesh
 from reference_stepper import stepwise
 
-from pbss_engine.gripper import load_gripper
+from pbss_engine.gripper.registry import load_gripper
 from pbss_engine.io.results import count_outcomes
 from pbss_engine.io.trajectories import load_trajectories, save_trajectories
-from pbss_engine.mesh import object_from_trimesh
+from pbss_engine.mesh.load import object_from_trimesh
 from pbss_engine.metric import OUTCOME_RANK, MetricConfig, Outcome, score_poses
-from pbss_engine.pipeline import grasp_set, score_candidates
+from pbss_engine.orchestration.run_folder import grasp_set, score_candidates
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import PhysicsConfig, Scene, prepare_scene
 from pbss_engine.transforms import Pose
-from pbss_engine.trial import MAX_OBJECT_SPEED, Trajectory, TrialConfig, TrialRunner
+from pbss_engine.trials.runner import MAX_OBJECT_SPEED, Trajectory, TrialConfig, TrialRunner
+from pbss_engine.trials.scene import PhysicsConfig, Scene, prepare_scene
 
 BOX = object_from_trimesh(trimesh.creation.box((0.04, 0.04, 0.04)), name="box40")
 NAN_CTRL_STEP = 130  # after the release (100), inside the first record interval (100-150]

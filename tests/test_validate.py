@@ -23,10 +23,10 @@ from test_interchange import panda_pose, write_acronym_h5
 
 from pbss_engine.config import load_config
 from pbss_engine.errors import InputError
-from pbss_engine.interchange import export_run, read_grasps
+from pbss_engine.io.interchange import export_run, read_grasps
+from pbss_engine.orchestration.run_folder import load_run, rescore_run
 from pbss_engine.orchestration.stages import run_stages
-from pbss_engine.pipeline import load_run, rescore_run
-from pbss_engine.validate import validate_poses
+from pbss_engine.orchestration.validate import validate_poses
 
 ROOT = Path(__file__).resolve().parents[1]
 BOX = (0.04, 0.06, 0.05)

@@ -127,7 +127,7 @@ def test_pbss_view_shows_the_recording(runs: dict[str, Path], browser: object, t
 
 
 def test_interactive_page_shows_the_scene_and_obeys(runs: dict[str, Path], browser: object, tmp_path: Path) -> None:
-    from pbss_engine.pipeline import load_run
+    from pbss_engine.orchestration.run_folder import load_run
 
     ids = [c.id for c in load_run(runs["run"]).candidates[:3]]
     proc, url = _start("interactive", str(runs["run"]), "--no-browser", "--start-paused", "--candidates",

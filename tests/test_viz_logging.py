@@ -227,8 +227,8 @@ def _static_text(path: Path, entity: str) -> list[str]:
 def test_observers_log_a_run_as_it_goes(tmp_path: Path, viz_runs: dict[str, Path]) -> None:
     from mcap.reader import make_reader
 
+    from pbss_engine.orchestration.run_folder import FanoutObserver, load_run
     from pbss_engine.orchestration.stages import run_pipeline
-    from pbss_engine.pipeline import FanoutObserver, load_run
     from pbss_viz.mcap_log import McapObserver
     from pbss_viz.rerun_log import RerunObserver
 
@@ -368,7 +368,7 @@ def test_mcap_logs_levels_thresholds_and_ships_a_layout(viz_runs: dict[str, Path
 
 @pytest.mark.slow
 def test_engine_imports_no_viz() -> None:
-    code = ("import sys, pbss_engine, pbss_engine.pipeline, pbss_engine.cli, pbss_engine.trial; "
+    code = ("import sys, pbss_engine, pbss_engine.orchestration.run_folder, pbss_engine.cli, pbss_engine.trials.runner; "
             "bad = [m for m in ('rerun', 'meshcat', 'foxglove', 'pbss_viz', 'mcap') if m in sys.modules]; "
             "sys.exit(f'engine imported {bad}' if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, cwd=ROOT)

@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     plugins = _plugins()
     parser = build_parser(plugins)
     args = parser.parse_args(argv)
-    from pbss_engine.mujoco_log import route_mujoco_log
+    from pbss_engine.sim.mujoco_log import route_mujoco_log
 
     route_mujoco_log()  # not MUJOCO_LOG.TXT in the user's working folder
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="pbss: %(message)s")

@@ -40,7 +40,7 @@ def add_gripper(p: argparse.ArgumentParser) -> None:
 
 def add_size(p: argparse.ArgumentParser) -> None:
     """--scale, --fit, --material, --density and --mass: how big the object is and what it is made of."""
-    from pbss_engine.mesh import DEFAULT_MATERIAL, MATERIALS
+    from pbss_engine.mesh.load import DEFAULT_MATERIAL, MATERIALS
 
     p.add_argument("--scale", type=float, default=None, metavar="M_PER_UNIT",
                    help="metres per file unit, e.g. 0.001 for millimetres (default: inferred: a largest "
@@ -82,7 +82,7 @@ def add_sampler(p: argparse.ArgumentParser) -> None:
 
 def add_trial(p: argparse.ArgumentParser) -> None:
     """--max-candidates, --gravity and --early-stop."""
-    from pbss_engine.trial import GRAVITY_SETS
+    from pbss_engine.trials.runner import GRAVITY_SETS
 
     p.add_argument("--max-candidates", type=int, default=None, metavar="N",
                    help="validate a seeded random subset of this many candidates (default: 0 = all)")
@@ -109,7 +109,7 @@ def add_extra_metrics(p: argparse.ArgumentParser) -> None:
 
 def add_object_args(p: argparse.ArgumentParser, *, required: bool = True) -> None:
     """The object mesh (positional), --gripper, --scale, --fit, --material and --bodies."""
-    from pbss_engine.mesh import MESH_SUFFIXES
+    from pbss_engine.mesh.load import MESH_SUFFIXES
 
     kinds = ", ".join(s.lstrip(".").upper() for s in MESH_SUFFIXES)
     p.add_argument("object", nargs=None if required else "?",
@@ -121,7 +121,7 @@ def add_object_args(p: argparse.ArgumentParser, *, required: bool = True) -> Non
 
 def mjcf_arg(name: str | None) -> str | None:
     """A gripper flag as given, or its MJCF path made absolute (relative to the working folder)."""
-    from pbss_engine.gripper import is_mjcf_path
+    from pbss_engine.gripper.registry import is_mjcf_path
 
     return str(Path(name).absolute()) if name and is_mjcf_path(name) else name
 

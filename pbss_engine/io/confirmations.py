@@ -16,7 +16,7 @@ from pbss_engine.io.candidates import load_candidates, save_candidates
 from pbss_engine.io.run_record import ObjectRecord
 from pbss_engine.io.trajectories import load_trajectories, save_trajectories
 from pbss_engine.sampling import Candidate
-from pbss_engine.trial import Trajectory
+from pbss_engine.trials.runner import Trajectory
 
 CONFIRMATIONS_JSON = "confirmations.json"
 CONFIRMATIONS_NPZ = "confirmations.npz"

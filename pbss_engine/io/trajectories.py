@@ -18,7 +18,7 @@ from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.io.candidates import parse_mode
 from pbss_engine.sampling import GRASP_MODES
-from pbss_engine.trial import Trajectory
+from pbss_engine.trials.runner import Trajectory
 
 FORMAT_VERSION = 2
 TRAJECTORY_KEYS = ("candidate_id", "gravity_id", "mode", "fell", "steps", "unstable", "rec_offsets", "times", "poses",

@@ -28,7 +28,7 @@ import numpy as np
 from pbss_engine.metric.protocol import MetricContext, MetricField
 
 if TYPE_CHECKING:
-    from pbss_engine.trial import Trajectory, TrialConfig
+    from pbss_engine.trials.runner import Trajectory, TrialConfig
 
 
 def hold_records(trial: TrialConfig) -> tuple[int, int]:

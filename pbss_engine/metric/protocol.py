@@ -26,8 +26,8 @@ import numpy as np
 from pbss_engine.errors import ConfigError
 
 if TYPE_CHECKING:
-    from pbss_engine.scene import PhysicsConfig
-    from pbss_engine.trial import Trajectory, TrialConfig
+    from pbss_engine.trials.runner import Trajectory, TrialConfig
+    from pbss_engine.trials.scene import PhysicsConfig
 
 # quality groups the grasp files already use (grasps/qualities/pbss, ACRONYM's .../flex)
 RESERVED_NAMES = frozenset({"pbss", "flex"})

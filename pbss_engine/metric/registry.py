@@ -15,8 +15,8 @@ from pbss_engine.metric.movement import NAME_RE
 from pbss_engine.metric.protocol import RESERVED_NAMES, Metric, MetricContext, MetricField, MetricSet
 
 if TYPE_CHECKING:
-    from pbss_engine.scene import PhysicsConfig
-    from pbss_engine.trial import TrialConfig
+    from pbss_engine.trials.runner import TrialConfig
+    from pbss_engine.trials.scene import PhysicsConfig
 
 ENTRY_POINT_GROUP = "pbss.metrics"
 

@@ -5,7 +5,7 @@ Two kinds of unit: *prepare* one object (load, sample candidates, CoACD + scene,
 so :mod:`~pbss_engine.orchestration.stages` streams results the same way from each; results never
 depend on where a unit ran (a trial's outcome is independent of its batch, thread and machine —
 tested). An executor owns the trial runners it keeps (building one settles the fingers and, for
-Warp, uploads the model): in its own :class:`~pbss_engine.trial.RunnerCache` for threads, inside
+Warp, uploads the model): in its own :class:`~pbss_engine.trials.runner.RunnerCache` for threads, inside
 each worker process or Ray actor it started otherwise. There is no module-level state.
 
 - :class:`ThreadExecutor` (``threads``, the default): simulation in this process with
@@ -42,7 +42,7 @@ from pbss_engine.config import Backend, ExecutorName, RunConfig
 from pbss_engine.errors import InputError, MissingDependencyError, PbssError
 from pbss_engine.sampling import Candidate
 from pbss_engine.sim.interface import PhysicsBackend
-from pbss_engine.trial import RunnerCache, Trajectory, TrialConfig
+from pbss_engine.trials.runner import RunnerCache, Trajectory, TrialConfig
 
 log = logging.getLogger("pbss.batch")
 
@@ -97,7 +97,7 @@ class Executor(Protocol):
 def _quiet_worker() -> None:
     # Ctrl-C reaches the whole process group: the driver handles it, its workers just stop with it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from pbss_engine.mujoco_log import route_mujoco_log
+    from pbss_engine.sim.mujoco_log import route_mujoco_log
 
     route_mujoco_log()  # $PBSS_MUJOCO_LOG, as the driver chose: not MUJOCO_LOG.TXT in the working folder
 

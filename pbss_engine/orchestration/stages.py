@@ -2,7 +2,7 @@
 
 ``pbss run`` (:func:`run_stages`) is a batch of one: it prepares its object in this process (its
 progress shown stage by stage) and hands the object to :func:`drive`, the same loop that
-``pbss batch`` (:func:`pbss_engine.batch.run_batch`) runs its objects through. An object's trials
+``pbss batch`` (:func:`pbss_engine.orchestration.batch.run_batch`) runs its objects through. An object's trials
 are simulated in *units* of at most ``chunk_size`` candidates (and at most one simulation batch,
 ``trial.batch_size`` trials): each unit is a work unit of the executor, a resumable part of the run
 folder (``parts/part_<k>.npz``, saved as it comes in, in candidate order), and a step of progress
@@ -26,10 +26,10 @@ from typing import Any
 
 from pbss_engine.config import RunConfig
 from pbss_engine.errors import Cancelled, PbssError
-from pbss_engine.gripper import Gripper
-from pbss_engine.mesh import ObjectMesh
+from pbss_engine.gripper.registry import Gripper
+from pbss_engine.mesh.load import ObjectMesh
 from pbss_engine.orchestration.executors import Executor, SimScene, describe, executor_for, unwrap
-from pbss_engine.pipeline import (
+from pbss_engine.orchestration.run_folder import (
     CandidateResult,
     Prepared,
     RunFolder,
@@ -47,7 +47,7 @@ from pbss_engine.pipeline import (
 )
 from pbss_engine.progress import Reporter, task
 from pbss_engine.sampling import Candidate
-from pbss_engine.trial import Trajectory
+from pbss_engine.trials.runner import Trajectory
 
 
 @dataclass(frozen=True)

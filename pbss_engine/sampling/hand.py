@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pbss_engine.gripper import HandGeometry
+from pbss_engine.gripper.registry import HandGeometry
 from pbss_engine.sampling.config import F32, F64, GraspMode, SamplerConfig
 
 BIN = 0.001  # lateral bin width [m] of the collision maxima (adds ≤ 1 mm of clearance)

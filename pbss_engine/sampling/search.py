@@ -15,7 +15,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from pbss_engine.gripper import HandGeometry
+from pbss_engine.gripper.registry import HandGeometry
 from pbss_engine.progress import Reporter, Task, task
 from pbss_engine.sampling.cloud import local_frames, surface_cloud
 from pbss_engine.sampling.config import F32, F64, I64, GraspMode, SamplerConfig
@@ -212,8 +212,8 @@ def compile_kernels() -> bool | None:
     """Compile (or load) every sampler kernel now, so that no later run pays for it: a small
     mug sampled in both grasp modes for franka_hand's geometry (install.sh calls it; ~10 s on
     a fresh install, under a second when numba's cache holds them). Returns :func:`kernels_cached`."""
-    from pbss_engine.demo import demo_mesh
-    from pbss_engine.gripper import load_gripper
+    from pbss_engine.gripper.registry import load_gripper
+    from pbss_engine.mesh.demo import demo_mesh
 
     hand = load_gripper("franka_hand").geometry
     search_candidates(demo_mesh(), hand, SamplerConfig(num_samples=30, num_orientations=2, grasp_mode="both"))

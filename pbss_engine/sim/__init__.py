@@ -5,7 +5,7 @@
 - :mod:`~pbss_engine.sim.backends`: :func:`make_simulator`, the backend by name.
 - :mod:`~pbss_engine.sim.mujoco_backend`: MuJoCo's C ``rollout`` on native threads (the default).
 - :mod:`~pbss_engine.sim.warp_backend`: MuJoCo Warp (the optional ``warp`` extra), CPU or GPU.
-- :mod:`~pbss_engine.sim.protocol`: what a trial is (initial state, controls) and how recorded
+- :mod:`~pbss_engine.trials.protocol`: what a trial is (initial state, controls) and how recorded
   states are read (object in ``g_ref``, finger contacts, implausible motion), for every backend.
 - :mod:`~pbss_engine.sim.settle`: stepping a model without gravity at a fixed control.
 

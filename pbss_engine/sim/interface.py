@@ -13,8 +13,8 @@ The layout of states and controls is MuJoCo's (``mj_getState``) whatever the bac
   mocap_quat (4 nmocap)
 
 What a trial is (its initial state and controls) and what its states mean (object pose,
-contacts) is backend-independent and lives above, in :mod:`pbss_engine.sim.protocol` and
-:class:`pbss_engine.trial.TrialRunner`.
+contacts) is backend-independent and lives above, in :mod:`pbss_engine.trials.protocol` and
+:class:`pbss_engine.trials.runner.TrialRunner`.
 """
 
 from __future__ import annotations

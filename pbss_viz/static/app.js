@@ -182,7 +182,7 @@ function prepareColumns(d) {
 }
 
 // PBSS's candidate outcomes under the page's thresholds against the file's labels, counted as
-// agreement.json counts them (pbss_engine.validate.agreement_table; RunIndex.agreement)
+// agreement.json counts them (pbss_engine.orchestration.validate.agreement_table; RunIndex.agreement)
 function agreementOf(c, code, worst) {
   const confusion = OUTCOMES.map(() => [0, 0]);  // [file success, file failure] per outcome code
   let agree = 0, held = 0, n = 0;

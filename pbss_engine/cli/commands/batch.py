@@ -1,5 +1,5 @@
 """``pbss batch``: many objects into one dataset, on every core or a Ray cluster (the library:
-:mod:`pbss_engine.batch`)."""
+:mod:`pbss_engine.orchestration.batch`)."""
 
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ def add_command(sub: Any) -> None:
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
-    from pbss_engine.batch import (
+    from pbss_engine.orchestration.batch import (
         INDEX,
         ObjectState,
         check_folders,

@@ -25,7 +25,7 @@ def add_command(sub: Any) -> None:
 
 def cmd_demo(args: argparse.Namespace, commands: Collection[str] = ()) -> int:
     from pbss_engine.config import load_config
-    from pbss_engine.demo import demo_object
+    from pbss_engine.mesh.demo import demo_object
     from pbss_engine.orchestration.stages import run_pipeline
 
     path = demo_object(args.out)

@@ -1,5 +1,5 @@
-"""``pbss eval``: the paper's evaluation of finished runs (the library: :mod:`pbss_engine.evaluate`,
-the report: :mod:`pbss_engine.eval_report`)."""
+"""``pbss eval``: the paper's evaluation of finished runs (the library: :mod:`pbss_engine.eval.evaluate`,
+the report: :mod:`pbss_engine.eval.report`)."""
 
 from __future__ import annotations
 
@@ -55,9 +55,9 @@ def _check_eval_args(args: argparse.Namespace) -> list[str | None]:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from pbss_engine.eval_report import write_report
-    from pbss_engine.eval_similarity import SimilarityConfig
-    from pbss_engine.evaluate import ObjectEval, evaluate_run, summary_lines
+    from pbss_engine.eval.evaluate import ObjectEval, evaluate_run, summary_lines
+    from pbss_engine.eval.report import write_report
+    from pbss_engine.eval.similarity import SimilarityConfig
     from pbss_engine.progress import task
 
     refs = _check_eval_args(args)

@@ -1,5 +1,5 @@
 """``pbss export``: a finished run (or a batch dataset) in ACRONYM, GraspGen or MultiGripperGrasp
-files (the library: :mod:`pbss_engine.interchange`)."""
+files (the library: :mod:`pbss_engine.io.interchange`)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Any
 
 
 def add_command(sub: Any) -> None:
-    from pbss_engine.interchange import EXPORT_FORMATS
+    from pbss_engine.io.interchange import EXPORT_FORMATS
 
     p = sub.add_parser("export", help="write a finished run as ACRONYM, GraspGen or MultiGripperGrasp files",
                        description="Write a run folder's validated grasps in another tool's format, in that "
@@ -33,7 +33,7 @@ def add_command(sub: Any) -> None:
 
 def cmd_export(args: argparse.Namespace) -> int:
     from pbss_engine.errors import InputError
-    from pbss_engine.interchange import export_dataset, export_run
+    from pbss_engine.io.interchange import export_dataset, export_run
     from pbss_engine.io.run_record import read_run_record
 
     folder = Path(args.run_dir)

@@ -15,7 +15,7 @@ def add_command(sub: Any) -> None:
 
 
 def cmd_grippers(args: argparse.Namespace) -> int:
-    from pbss_engine.gripper import gripper_names, load_gripper
+    from pbss_engine.gripper.registry import gripper_names, load_gripper
 
     rows = []
     for name in gripper_names():

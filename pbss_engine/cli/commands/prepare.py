@@ -21,9 +21,9 @@ def add_command(sub: Any) -> None:
 
 
 def cmd_prepare(args: argparse.Namespace) -> int:
-    from pbss_engine.gripper import load_gripper
-    from pbss_engine.pipeline import prepare_object
-    from pbss_engine.scene import prepare_scene
+    from pbss_engine.gripper.registry import load_gripper
+    from pbss_engine.orchestration.run_folder import prepare_object
+    from pbss_engine.trials.scene import prepare_scene
 
     cfg = cli_args.run_config(args)
     gripper = load_gripper(cfg.gripper)

@@ -40,7 +40,7 @@ def add_command(sub: Any) -> None:
 
 def cmd_rescore(args: argparse.Namespace) -> int:
     from pbss_engine.io.results import count_outcomes
-    from pbss_engine.pipeline import load_run, rescore_confirmations, rescore_run
+    from pbss_engine.orchestration.run_folder import load_run, rescore_confirmations, rescore_run
 
     run = load_run(args.run_dir)
     metric = metric_from_args(args, run.config.metric)

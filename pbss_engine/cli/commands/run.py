@@ -58,8 +58,8 @@ def add_command(sub: Any, plugins: list[ModuleType]) -> None:
 
 def cmd_run(args: argparse.Namespace, plugins: list[ModuleType], commands: Collection[str] = ()) -> int:
     from pbss_engine.orchestration.executors import executor_for
+    from pbss_engine.orchestration.run_folder import FanoutObserver, default_out, finished_run, load_inputs
     from pbss_engine.orchestration.stages import run_pipeline
-    from pbss_engine.pipeline import FanoutObserver, default_out, finished_run, load_inputs
 
     notes = cli_args.deprecated_where(args)
     cfg = cli_args.run_config(args)

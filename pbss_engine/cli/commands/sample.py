@@ -24,9 +24,9 @@ def add_command(sub: Any) -> None:
 def cmd_sample(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from pbss_engine.gripper import load_gripper
+    from pbss_engine.gripper.registry import load_gripper
     from pbss_engine.io.candidates import save_candidates
-    from pbss_engine.pipeline import prepare_object, sampled_candidates
+    from pbss_engine.orchestration.run_folder import prepare_object, sampled_candidates
 
     cfg = cli_args.run_config(args)
     gripper = load_gripper(cfg.gripper)

@@ -1,5 +1,5 @@
 """``pbss validate``: PBSS's trial and metric on grasps from another tool or dataset (the library:
-:mod:`pbss_engine.validate`, the file formats: :mod:`pbss_engine.interchange`)."""
+:mod:`pbss_engine.orchestration.validate`, the file formats: :mod:`pbss_engine.io.interchange`)."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ from pbss_engine.cli import args as cli_args
 from pbss_engine.errors import InputError
 
 if TYPE_CHECKING:
-    from pbss_engine.interchange import ExternalGrasps
+    from pbss_engine.io.interchange import ExternalGrasps
 
 
 def add_command(sub: Any) -> None:
-    from pbss_engine.interchange import READ_FORMATS
+    from pbss_engine.io.interchange import READ_FORMATS
 
     p = sub.add_parser("validate", help="run PBSS's trial and metric on grasps from another tool or dataset",
                        description="Validate grasps given in a file (ACRONYM .h5/.json, GraspGen JSON, "
@@ -79,8 +79,8 @@ def _check_same_object(obj: Path, g: ExternalGrasps) -> None:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from pbss_engine.interchange import read_grasps
-    from pbss_engine.validate import validate_file
+    from pbss_engine.io.interchange import read_grasps
+    from pbss_engine.orchestration.validate import validate_file
 
     g = read_grasps(args.grasps, frame=args.frame, fmt=args.fmt, gripper=args.gripper)
     obj = _object_path(args, g)

@@ -30,12 +30,12 @@ from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.io.grasps import read_grasps_h5, table_rows, write_table
 from pbss_engine.io.run_record import read_run_record
-from pbss_engine.mesh import MESH_SUFFIXES
+from pbss_engine.mesh.load import MESH_SUFFIXES
 from pbss_engine.orchestration.executors import Executor
+from pbss_engine.orchestration.run_folder import config_digest, finished_digest
 from pbss_engine.orchestration.stages import ObjectRun, drive
-from pbss_engine.pipeline import config_digest, finished_digest
 from pbss_engine.progress import Reporter, task
-from pbss_engine.trial import Trajectory
+from pbss_engine.trials.runner import Trajectory
 
 log = logging.getLogger("pbss.batch")
 

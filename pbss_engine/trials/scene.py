@@ -25,19 +25,17 @@ import trimesh
 from pbss_engine.cache import key_lock, manifest_bytes, verify
 from pbss_engine.errors import CacheError, ConfigError
 from pbss_engine.fileio import atomic_write_bytes, replace_folder, temp_folder_beside
-from pbss_engine.gripper import FINGER_ACTUATOR, G_REF, LIFT_ACTUATOR, LIFT_JOINT, Gripper
-from pbss_engine.mesh import (
-    DEFAULT_MATERIAL,
-    MATERIALS,
+from pbss_engine.gripper.registry import FINGER_ACTUATOR, G_REF, LIFT_ACTUATOR, LIFT_JOINT, Gripper
+from pbss_engine.mesh.decompose import (
     Decomposition,
     DecompositionConfig,
-    ObjectMesh,
     decompose,
     decomposition_fields,
     default_cache_dir,
     effective_decomposition,
-    mass_properties,
 )
+from pbss_engine.mesh.load import DEFAULT_MATERIAL, MATERIALS, ObjectMesh
+from pbss_engine.mesh.mass import mass_properties
 from pbss_engine.progress import Reporter, task
 
 GRIPPER_PREFIX = "gripper/"

@@ -17,16 +17,17 @@ from pathlib import Path
 import numpy as np
 
 from pbss_engine.errors import InputError
-from pbss_engine.eval_similarity import rotation_distance
-from pbss_engine.gripper import Gripper
-from pbss_engine.mesh import DecompositionConfig, ObjectMesh
+from pbss_engine.eval.similarity import rotation_distance
+from pbss_engine.gripper.registry import Gripper
+from pbss_engine.mesh.decompose import DecompositionConfig
+from pbss_engine.mesh.load import ObjectMesh
 from pbss_engine.metric import MetricConfig
-from pbss_engine.pipeline import score_candidates
+from pbss_engine.orchestration.run_folder import score_candidates
 from pbss_engine.progress import Reporter, task
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import PhysicsConfig, prepare_scene
 from pbss_engine.transforms import Pose, axis_angle_quat
-from pbss_engine.trial import Trajectory, TrialConfig, TrialRunner
+from pbss_engine.trials.runner import Trajectory, TrialConfig, TrialRunner
+from pbss_engine.trials.scene import PhysicsConfig, prepare_scene
 
 
 @dataclass(frozen=True)

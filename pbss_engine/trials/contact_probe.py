@@ -25,12 +25,12 @@ import mujoco
 import numpy as np
 import trimesh
 
-from pbss_engine.gripper import Gripper, load_gripper
-from pbss_engine.mesh import object_from_trimesh
+from pbss_engine.gripper.registry import Gripper, load_gripper
+from pbss_engine.mesh.load import object_from_trimesh
 from pbss_engine.sampling import Candidate
-from pbss_engine.scene import PhysicsConfig, prepare_scene
 from pbss_engine.transforms import Pose
-from pbss_engine.trial import TrialConfig, TrialRunner
+from pbss_engine.trials.runner import TrialConfig, TrialRunner
+from pbss_engine.trials.scene import PhysicsConfig, prepare_scene
 
 _CONTROLS = (mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_EQ_ACTIVE | mujoco.mjtState.mjSTATE_MOCAP_POS
              | mujoco.mjtState.mjSTATE_MOCAP_QUAT)

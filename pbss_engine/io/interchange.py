@@ -16,7 +16,7 @@ loader describe it (docs/interchange.md):
   (``pbss-candidates``): already ``g_ref``.
 - ``npy``: a plain (n, 4, 4) array; its frame must be named (``frame=``, ``--frame``).
 
-A file's poses are in the frame the gripper declares for the format (:mod:`pbss_engine.frames`);
+A file's poses are in the frame the gripper declares for the format (:mod:`pbss_engine.gripper.frames`);
 a frame that cannot be known is refused with a message naming ``--frame``.
 
 Writers (:func:`export_run`): ``acronym`` (.h5 or .json), ``graspgen`` (.json), ``mgg`` (.json)
@@ -38,8 +38,8 @@ import numpy as np
 
 from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
-from pbss_engine.frames import check_transforms, from_gref, gripper_frames, to_gref
-from pbss_engine.gripper import G_REF, Gripper, gripper_names, load_gripper
+from pbss_engine.gripper.frames import check_transforms, from_gref, gripper_frames, to_gref
+from pbss_engine.gripper.registry import G_REF, Gripper, gripper_names, load_gripper
 from pbss_engine.io.results import read_results
 from pbss_engine.io.run_record import RunRecord, read_run_record
 from pbss_engine.metric.protocol import MetricColumn, columns_from_json, columns_json, write_h5_qualities

@@ -33,7 +33,7 @@ import trimesh
 from pbss_engine.errors import ConfigError
 
 if TYPE_CHECKING:
-    from pbss_engine.gripper import HandGeometry
+    from pbss_engine.gripper.registry import HandGeometry
     from pbss_engine.sampling import Candidate
 
 

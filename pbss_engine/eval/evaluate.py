@@ -2,15 +2,15 @@
 
 One run folder is one object. For each, :func:`evaluate_run` measures
 
-- **similarity** (Eq. 6, :mod:`pbss_engine.eval_similarity`) of the run's grasps to reference
+- **similarity** (Eq. 6, :mod:`pbss_engine.eval.similarity`) of the run's grasps to reference
   grasps: per reference, the most similar grasp of the run; the object's mean;
-- **off-centring** (Section 5.3, :mod:`pbss_engine.eval_centring`) of every kept grasp [mm];
-- **robustness** (:mod:`pbss_engine.eval_robustness`): the fraction of the good grasps (a seeded
+- **off-centring** (Section 5.3, :mod:`pbss_engine.eval.centring`) of every kept grasp [mm];
+- **robustness** (:mod:`pbss_engine.eval.robustness`): the fraction of the good grasps (a seeded
   sample of at most ``robust_max``) that still hold under each perturbation and under all;
 - **time per grasp** from ``run.json`` (the paper's Table 1: sampling start to the end of
   validation over the grasps above the threshold; CoACD apart, it is cached).
 
-:func:`pbss_engine.eval_report.write_report` writes ``report.json`` (keys ``similarity``, ``off_centring_mm``,
+:func:`pbss_engine.eval.report.write_report` writes ``report.json`` (keys ``similarity``, ``off_centring_mm``,
 ``robustness``, ``time_per_grasp_s``, each with ``objects`` and ``overall``), ``per_grasp.json``
 (off-centring and robustness by grasp id, see :func:`per_grasp_dict`), ``report.md`` and PNG plots.
 """
@@ -26,9 +26,9 @@ from typing import Any
 import numpy as np
 
 from pbss_engine.errors import InputError
-from pbss_engine.eval_centring import CentringResult, off_centring, pad_box
-from pbss_engine.eval_robustness import DEFAULT_PERTURBATIONS, Perturbation, RobustnessResult, robustness
-from pbss_engine.eval_similarity import (
+from pbss_engine.eval.centring import CentringResult, off_centring, pad_box
+from pbss_engine.eval.robustness import DEFAULT_PERTURBATIONS, Perturbation, RobustnessResult, robustness
+from pbss_engine.eval.similarity import (
     SHAPE_KINDS,
     SimilarityConfig,
     SimilarityResult,
@@ -36,7 +36,7 @@ from pbss_engine.eval_similarity import (
     parse_shape,
     reference_set,
 )
-from pbss_engine.gripper import HandGeometry
+from pbss_engine.gripper.registry import HandGeometry
 from pbss_engine.io.grasps import Grasp, GraspKind, read_grasps_xml
 from pbss_engine.io.run_record import is_finished, read_run_record
 from pbss_engine.progress import Reporter
@@ -146,9 +146,9 @@ def evaluate_run(
     samples, the discovered ones from their confirmation pose) are re-simulated; 0 = all.
     workers: threads for the robustness trials; 0 = the run's own count.
     """
-    from pbss_engine.gripper import load_gripper
+    from pbss_engine.gripper.registry import load_gripper
     from pbss_engine.io.candidates import load_candidates
-    from pbss_engine.mesh import load_mesh
+    from pbss_engine.mesh.load import load_mesh
 
     f = Path(folder)
     if not is_finished(f) or not (f / "grasps.xml").is_file():

@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike
 
 from pbss_engine import __version__
 from pbss_engine.errors import InputError
-from pbss_engine.gripper import HandGeometry
+from pbss_engine.gripper.registry import HandGeometry
 from pbss_engine.io.grasps import Grasp, GraspKind, GraspSet
 from pbss_engine.sampling import GraspMode
 from pbss_engine.transforms import FloatArray, Pose, mat_to_quat, quat_mul

@@ -24,7 +24,7 @@ import mujoco
 import numpy as np
 
 from pbss_engine.errors import InputError
-from pbss_engine.gripper import G_REF, Gripper
+from pbss_engine.gripper.registry import G_REF, Gripper
 from pbss_engine.transforms import quat_normalize, quat_to_mat
 
 FRAME_PREFIX = "pbss_frame:"

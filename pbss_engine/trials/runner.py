@@ -11,7 +11,7 @@ run's default), once its label is decided (:func:`pbss_engine.metric.decided`: i
 be kept, or it is good and still after the lift).
 
 A whole trial is an open-loop control sequence (ctrl, equality activation, mocap pose)
-(:mod:`pbss_engine.sim.protocol`), so every batch of trials is stepped by a simulator backend
+(:mod:`pbss_engine.trials.protocol`), so every batch of trials is stepped by a simulator backend
 (:mod:`pbss_engine.sim`: MuJoCo's ``rollout`` on native threads, or MuJoCo Warp). The batch is
 rolled out in chunks of ``record_every`` steps so that fallen trials leave the batch; every chunk
 starts with a zero warm-start, which makes a trial's result independent of the batch and thread
@@ -39,7 +39,6 @@ import numpy as np
 
 from pbss_engine.errors import ConfigError
 from pbss_engine.metric.movement import MetricConfig, decided
-from pbss_engine.scene import Scene, SceneIds, load_scene
 from pbss_engine.sim.backends import make_simulator
 from pbss_engine.sim.interface import (
     CONTROL_SPEC,
@@ -49,8 +48,9 @@ from pbss_engine.sim.interface import (
     with_gravity,
 )
 from pbss_engine.sim.mujoco_backend import warning_reason
-from pbss_engine.sim.protocol import MAX_OBJECT_SPEED, TrialProtocol, min_jerk
 from pbss_engine.transforms import Pose
+from pbss_engine.trials.protocol import MAX_OBJECT_SPEED, TrialProtocol, min_jerk
+from pbss_engine.trials.scene import Scene, SceneIds, load_scene
 
 if TYPE_CHECKING:
     from pbss_engine.sampling import Candidate, GraspMode

@@ -20,14 +20,14 @@ import numpy as np
 from pbss_engine.config import RunConfig
 from pbss_engine.errors import InputError
 from pbss_engine.fileio import atomic_write_bytes
-from pbss_engine.frames import check_transforms, gripper_frames, to_gref
-from pbss_engine.gripper import G_REF, HandGeometry
-from pbss_engine.interchange import ExternalGrasps, read_grasps
+from pbss_engine.gripper.frames import check_transforms, gripper_frames, to_gref
+from pbss_engine.gripper.registry import G_REF, HandGeometry
+from pbss_engine.io.interchange import ExternalGrasps, read_grasps
 from pbss_engine.io.results import CandidateResult
-from pbss_engine.mesh import ObjectMesh
+from pbss_engine.mesh.load import ObjectMesh
 from pbss_engine.metric import Outcome
+from pbss_engine.orchestration.run_folder import RunObserver, RunSummary, load_inputs
 from pbss_engine.orchestration.stages import run_stages
-from pbss_engine.pipeline import RunObserver, RunSummary, load_inputs
 from pbss_engine.progress import Reporter
 from pbss_engine.sampling import Candidate, GraspMode
 from pbss_engine.transforms import Pose

@@ -14,11 +14,11 @@ from typing import TYPE_CHECKING, Protocol
 import mujoco
 import numpy as np
 
-from pbss_engine.gripper import CTRL_CLOSED, CTRL_OPEN
-from pbss_engine.scene import GRIPPER_PREFIX, SceneIds
+from pbss_engine.gripper.registry import CTRL_CLOSED, CTRL_OPEN
 from pbss_engine.sim.interface import CONTROL_SPEC, STATE_SPEC
 from pbss_engine.sim.settle import settle
 from pbss_engine.transforms import Pose
+from pbss_engine.trials.scene import GRIPPER_PREFIX, SceneIds
 
 if TYPE_CHECKING:
     from pbss_engine.sampling import Candidate
@@ -32,7 +32,7 @@ SETTLE_STEPS = 800  # steps the fingers settle, the object out of reach, before 
 
 class ProtocolTiming(Protocol):
     """What the protocol reads of a trial's config, in physics steps (and the lift [m]):
-    :class:`pbss_engine.trial.TrialConfig` is one. A structural type, so that the protocol
+    :class:`pbss_engine.trials.runner.TrialConfig` is one. A structural type, so that the protocol
     depends on nothing above the simulator interface (``trial`` imports the protocol)."""
 
     @property

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from pbss_engine.gripper import Gripper, HandGeometry
+from pbss_engine.gripper.registry import Gripper, HandGeometry
 from pbss_engine.io.grasps import Grasp
 
 

@@ -27,7 +27,7 @@ from pbss_engine import __version__
 from pbss_engine.config import RunConfig, save_config
 from pbss_engine.errors import InputError, MeshError
 from pbss_engine.fileio import atomic_write_bytes
-from pbss_engine.gripper import Gripper, load_gripper
+from pbss_engine.gripper.registry import Gripper, load_gripper
 from pbss_engine.io.candidates import load_candidates, save_candidates
 from pbss_engine.io.confirmations import load_confirmations, save_confirmations
 from pbss_engine.io.grasps import (
@@ -57,26 +57,20 @@ from pbss_engine.io.run_record import (
     write_run_record,
 )
 from pbss_engine.io.trajectories import load_trajectories, save_trajectories
-from pbss_engine.mesh import (
-    MASS_METHODS,
-    ObjectMesh,
-    check_fits_gripper,
-    decomposition_fields,
-    load_mesh,
-    mass_refusal,
-    mass_trust,
-)
+from pbss_engine.mesh.decompose import decomposition_fields
+from pbss_engine.mesh.load import ObjectMesh, check_fits_gripper, load_mesh
+from pbss_engine.mesh.mass import MASS_METHODS, mass_refusal, mass_trust
 from pbss_engine.metric import MetricConfig, Outcome, explain, score_poses, worst
 from pbss_engine.metric.protocol import MetricColumn, MetricSet, TrialMetrics
 from pbss_engine.metric.registry import resolve_metrics
 from pbss_engine.orchestration.executors import simulate
-from pbss_engine.prefilter import object_physics, reason_kind, split
 from pbss_engine.progress import Reporter, task
 from pbss_engine.sampling import Candidate, sample_candidates
-from pbss_engine.scene import PhysicsConfig, Scene, prepare_scene
+from pbss_engine.sampling.prefilter import object_physics, reason_kind, split
 from pbss_engine.sim.interface import PhysicsBackend
 from pbss_engine.transforms import Pose
-from pbss_engine.trial import Trajectory, TrialConfig
+from pbss_engine.trials.runner import Trajectory, TrialConfig
+from pbss_engine.trials.scene import PhysicsConfig, Scene, prepare_scene
 
 
 class RunObserver(Protocol):

@@ -1,5 +1,5 @@
 """The files of ``pbss eval``'s report: ``report.json``, ``report.md`` and the PNG plots
-(matplotlib, imported only to draw). It reads :mod:`pbss_engine.evaluate`'s results; the
+(matplotlib, imported only to draw). It reads :mod:`pbss_engine.eval.evaluate`'s results; the
 evaluation never imports the report."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import numpy as np
 
 from pbss_engine import __version__
 from pbss_engine.errors import MissingDependencyError
-from pbss_engine.eval_similarity import SimilarityConfig
-from pbss_engine.evaluate import ObjectEval, per_grasp_dict, report_dict
+from pbss_engine.eval.evaluate import ObjectEval, per_grasp_dict, report_dict
+from pbss_engine.eval.similarity import SimilarityConfig
 from pbss_engine.fileio import atomic_write_bytes
 from pbss_engine.io.grasps import GraspSet, write_grasps_xml
 

@@ -1,0 +1,1 @@
+"""Evaluation of a finished run: similarity to references, centring, robustness, the report."""

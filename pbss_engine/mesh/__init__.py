@@ -1,0 +1,1 @@
+"""Objects: loading and repair, physical properties, convex decomposition."""
