@@ -10,15 +10,14 @@ The Python API (``pbss_engine.api``, documented in docs/api.md)::
     pbss.open_run("recordings/part")    # -> Run, a finished run folder
     pbss.open_dataset("datasets/mine")  # -> Dataset, a `pbss batch` folder
 
-The other names below are the stages, for scripts that need one of them alone. Stages, one module each: ``mesh`` (load, units, repair, CoACD), ``gripper`` (registry, import),
-``sampling`` (GPD-style candidates), ``scene`` (MjSpec → MjModel), ``trial`` (simulation →
-trajectories), ``metric`` (trajectories → scores and outcomes), ``io`` (every file a run reads
-and writes, one module per format: candidates, trajectories, results, grasps, confirmations, run
-record), ``pipeline`` (the whole run), ``evaluate`` (the paper's metrics), ``frames`` / ``interchange`` /
-trajectories), ``metric`` (trajectories → scores and outcomes), ``export`` (XML and npz),
-``pipeline`` (a run's records and folder), ``orchestration`` (where trials run; the one path of
-a run and a batch), ``evaluate`` (the paper's metrics), ``frames`` / ``interchange`` /
-``validate`` (other tools' grasp files, ``pbss validate`` and ``pbss export``).
+The other names below come from the stages, for scripts that need one of them alone. The stages
+are subpackages, lowest first (docs/architecture.md; tests/test_architecture.py keeps the imports
+pointing down): ``sim`` (the simulator interface and its backends), ``metric.movement`` (the
+paper's score), ``mesh`` (load, mass, decomposition), ``gripper`` (registry, frames), ``sampling``
+(GPD-style candidates, pre-filter), ``trials`` (scene, protocol, runner → trajectories),
+``metric`` (extension metrics), ``io`` (every file format, other tools' grasp files),
+``orchestration`` (a run and a batch, where trials run, ``pbss validate``) and ``eval`` (the
+paper's evaluation).
 """
 
 __version__ = "0.1.0"
