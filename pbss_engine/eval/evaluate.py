@@ -38,10 +38,10 @@ from pbss_engine.eval.similarity import (
 )
 from pbss_engine.gripper.registry import HandGeometry
 from pbss_engine.io.grasps import Grasp, GraspKind, read_grasps_xml
-from pbss_engine.io.run_record import is_finished, read_run_record
+from pbss_engine.io.run_record import is_finished, read_run_record, validation_seconds
 from pbss_engine.progress import Reporter
 
-STAGES = ("sampling", "scene", "decomposition", "simulation", "confirmation", "scoring", "export", "total")
+STAGES = ("sampling", "scene", "decomposition", "prefilter", "simulation", "confirmation", "scoring", "export", "total")
 
 
 @dataclass(frozen=True)
@@ -63,9 +63,7 @@ class TimePerGrasp:
 
     @property
     def pipeline_s(self) -> float:
-        s = self.stages
-        return (s.get("sampling", 0.0) + s.get("scene", 0.0) - s.get("decomposition", 0.0) + s.get("simulation", 0.0)
-                + s.get("confirmation", 0.0))  # confirming discovered grasps is validation too
+        return validation_seconds(self.stages)  # confirming discovered grasps is validation too
 
     @property
     def core_seconds_per_valid_grasp(self) -> float:

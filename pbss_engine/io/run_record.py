@@ -125,6 +125,15 @@ class MachineRecord:
         return MachineRecord(None if cpus is None else int(cpus), str(d.get("platform", "")), int(d.get("workers", 1)))
 
 
+def validation_seconds(timings: dict[str, float]) -> float:
+    """The paper's Table 1 time of a run [s], from its ``timings_s``: sampling start to the end of
+    validation (sampling + scene − decomposition + simulation + confirmation + pre-filter);
+    divided by the valid grasps it is ``timings_s.per_valid_grasp``."""
+    t = timings
+    return (t.get("sampling", 0.0) + t.get("scene", 0.0) - t.get("decomposition", 0.0) + t.get("simulation", 0.0)
+            + t.get("confirmation", 0.0) + t.get("prefilter", 0.0))
+
+
 @dataclass(frozen=True)
 class RunRecord:
     """What ``run.json`` holds. ``config`` is the config in force as JSON (:meth:`run_config`

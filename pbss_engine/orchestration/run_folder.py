@@ -54,6 +54,7 @@ from pbss_engine.io.run_record import (
     RunRecord,
     SceneRecord,
     read_run_record,
+    validation_seconds,
     write_run_record,
 )
 from pbss_engine.io.trajectories import load_trajectories, save_trajectories
@@ -549,9 +550,7 @@ class RunFolder:
         confirmation = confirmation_counts(confirmed)
         valid = counts["good"] + confirmation["confirmed"]
         # the paper's Table 1: from sampling start to the end of validation, per grasp above threshold
-        pipeline_time = (timings["sampling"] + timings["scene"] - timings["decomposition"] + timings["simulation"]
-                         + timings["confirmation"] + timings.get("prefilter", 0.0))
-        timings["per_valid_grasp"] = pipeline_time / valid if valid else float("nan")
+        timings["per_valid_grasp"] = validation_seconds(timings) / valid if valid else float("nan")
         record = RunRecord(
             generator=f"pbss {__version__}", config=cfg.to_json(), config_digest=self.digest, versions=versions(),
             machine=MachineRecord(cpus=os.cpu_count(), platform=platform.platform(), workers=workers),
