@@ -128,8 +128,9 @@ def test_cancel_keeps_finished_batches_and_resumes(backend: str, box_obj: Path, 
                                                     tmp_path: Path) -> None:
     """A cancel set while simulating stops after the batch in progress, saves every finished trial
     (fewer than a chunk here) and runs no further batch; the same run resumes to the same dataset.
-    With two worker processes both first units are in flight when the cancel comes: the second may
-    finish first and then arrives with the first, in candidate order (8 trials at once)."""
+    Worker processes take the next unit as soon as they are free, so on a loaded machine the
+    units after the first may all be done before this process hands the first one on: they
+    arrive together, in candidate order, and are kept; nothing is simulated after the cancel."""
     import threading
 
     cfg = load_config(None, small(box_obj, backend=backend, workers=2))  # 10 candidates, batches of 4
@@ -144,7 +145,7 @@ def test_cancel_keeps_finished_batches_and_resumes(backend: str, box_obj: Path, 
     with pytest.raises(Cancelled, match="start the same run again to resume"):
         stages.run_pipeline(cfg, out=out, cache_dir=cache_dir, reporter=ProgressReporter(cancel_at_first_batch),
                             cancel=cancel)
-    in_flight = [4] if backend == "threads" else [4, 8]
+    in_flight = [4] if backend == "threads" else [4, 8, 10]
     assert len(seen) == 1 and seen[0] in in_flight  # no batch after the cancel
     saved = [t for p in sorted((out / "parts").glob("part_*.npz")) for t in load_trajectories(p)]
     assert len(saved) == seen[0] and not (out / "run.json").exists()

@@ -115,6 +115,5 @@ def test_a_run_records_what_it_set_aside(cache_dir: Path, tmp_path: Path) -> Non
     rows = [i for i, k in enumerate(kind) if k == "prefiltered"]
     assert len(rows) == pf["rejected"]
     assert all(label[i] == 0 and why[i].startswith("predicted: ") for i in rows)
-    off = json.loads((tmp_path / "plain" / "run.json").read_text())["prefilter"]
-    assert off == {"enabled": False, "rejected": 0, "by_reason": {}}
+    assert "prefilter" not in json.loads((tmp_path / "plain" / "run.json").read_text())  # off: run.json as before
     assert not (tmp_path / "plain" / "prefiltered.json").exists()

@@ -104,7 +104,7 @@ def test_stiff_light_object_blows_up(cache_dir: Path) -> None:
 def test_exploding_contact_is_caught_by_the_speed_check(cache_dir: Path) -> None:
     """No MuJoCo warning, but the object leaves at metres per record interval: not physics."""
     scene = prepare_scene(BOX, load_gripper("franka_hand"), cache_dir=cache_dir,
-                          physics=PhysicsConfig(density=1e-4, solref=(-1e6, -1.0)))
+                          physics=PhysicsConfig(density=1e-4, solref=(-1e6, -1.0), impratio=10.0))
     runner = TrialRunner(scene, TrialConfig())
     t = runner.run([cand("c")])[0]
     assert t.unstable.startswith("object moved") and f"faster than {MAX_OBJECT_SPEED:g} m/s" in t.unstable
