@@ -42,6 +42,7 @@ from pbss_engine.io.trajectories import load_trajectories, save_trajectories
 from pbss_engine.mesh.demo import demo_object
 from pbss_engine.metric import Explanation, MetricConfig, Outcome, Reason, Score
 from pbss_engine.orchestration import run_folder as pipeline
+from pbss_engine.orchestration import stages
 from pbss_engine.sampling import Candidate, SamplerConfig
 from pbss_engine.transforms import Pose
 from pbss_engine.trials.runner import Trajectory
@@ -307,7 +308,7 @@ def mug_run(tmp_path_factory: pytest.TempPathFactory, cache_dir: Path) -> Path:
     base = tmp_path_factory.mktemp("io_run")
     cfg = load_config(None, {"object": str(demo_object(base)), "max_candidates": 8, "mode": "hst",
                              "trial.gravity": "five", "physics.friction": 0.05, "physics.density": 3000.0})
-    pipeline.run_pipeline(cfg, out=base / "run", cache_dir=cache_dir)
+    stages.run_pipeline(cfg, out=base / "run", cache_dir=cache_dir)
     return base / "run"
 
 

@@ -29,6 +29,7 @@ from pbss_engine.metric import (
 )
 from pbss_engine.metric.hold import HoldSlip, hold_records
 from pbss_engine.orchestration import run_folder as pipeline
+from pbss_engine.orchestration import stages
 from pbss_engine.trials.runner import Trajectory, TrialConfig
 from pbss_engine.trials.scene import PhysicsConfig
 
@@ -202,8 +203,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory, cache_dir: Path) -> Iterator[
             "trial.gravity": "five"}
     register_metric(EndHeight)
     try:
-        pipeline.run_pipeline(load_config(None, over), out=base / "plain", cache_dir=cache_dir)
-        pipeline.run_pipeline(load_config(None, {**over, "metric.extra": ["end_height", "hold_slip"]}),
+        stages.run_pipeline(load_config(None, over), out=base / "plain", cache_dir=cache_dir)
+        stages.run_pipeline(load_config(None, {**over, "metric.extra": ["end_height", "hold_slip"]}),
                               out=base / "root" / "extra", cache_dir=cache_dir)
         yield {"plain": base / "plain", "extra": base / "root" / "extra"}
     finally:
