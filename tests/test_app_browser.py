@@ -100,6 +100,14 @@ def _canvas(page: object) -> np.ndarray:
     return np.asarray(imageio.imread(io.BytesIO(png)))[..., :3].astype(int)
 
 
+def _scrubbed(page: object, value: int) -> tuple[np.ndarray, str]:
+    """The replay canvas and phase once the scrubber is at ``value`` (0–1000) and a frame is drawn."""
+    n = page.evaluate(f"""(() => {{ const s = document.querySelector('[data-testid=scrub]'); s.value = {value};
+        s.dispatchEvent(new Event('input')); return window.pbss.player.frames; }})()""")  # type: ignore[attr-defined]
+    page.wait_for_function(f"window.pbss.player.frames > {n} + 1", timeout=20_000)  # type: ignore[attr-defined]
+    return _canvas(page), page.inner_text("[data-testid=phase]")  # type: ignore[attr-defined]
+
+
 def _outcomes(page: object) -> list[str]:
     return page.eval_on_selector_all("[data-testid=trial-row]", "rs => rs.map(r => r.dataset.outcome)")  # type: ignore[attr-defined,no-any-return]
 
@@ -115,11 +123,11 @@ def test_filter_to_failed_click_a_row_and_see_the_replay_move(app_url: str, brow
     assert _outcomes(page) == ["fall"]
     page.click("[data-testid=trial-row]")
     page.wait_for_function("window.pbss.player.firstFrameShown > 0", timeout=20_000)
-    a = _canvas(page)
-    phase_a = page.inner_text("[data-testid=phase]")
-    time.sleep(0.6)
-    b = _canvas(page)
-    phase_b = page.inner_text("[data-testid=phase]")
+    assert page.evaluate("window.pbss.player.playing"), "the replay does not play by itself"
+    # two moments of the trial, picked with the scrubber (it pauses the player): on a loaded
+    # machine a timed pair of screenshots can land on the same frame of this short trial
+    a, phase_a = _scrubbed(page, 250)
+    b, phase_b = _scrubbed(page, 750)
     buckets = np.unique(a.reshape(-1, 3) // 8, axis=0)
     assert a.std() > 10 and len(buckets) >= 12, "the replay canvas shows no scene"
     assert np.abs(a - b).mean() > 0.2 and phase_a != phase_b, "the replay does not move"

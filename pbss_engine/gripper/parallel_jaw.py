@@ -65,7 +65,7 @@ def parallel_jaw_mjcf(dims: JawDimensions) -> str:
     <numeric name="pbss_frame:flange" data="0 0 {d + 2 * palm[2]:.6g} 0 0 1 0"/>
     <text name="pbss_frame_doc:flange" data="the palm's top face (where the hand mounts): +Z the approach, fingers closing along Y, the pad midpoint {d + 2 * palm[2]:.6g} m along +Z"/>
   </custom>
-  <option integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <option integrator="implicitfast" cone="elliptic" impratio="30"/>
   <default>
     <default class="pbss_gripper">
       <geom type="box" friction="0.1 0.005 0.0001" solref="0.004 1" solimp="0.99 0.999 0.001"
