@@ -258,10 +258,18 @@ def _gl_subprocess(argv: Sequence[str]) -> int:
     env = dict(os.environ)
     env["MUJOCO_GL"] = env.get("MUJOCO_GL") or "egl"
     env[_CHILD] = "1"
-    child = subprocess.Popen([sys.executable, "-m", "pbss_engine.cli", *argv], env=env)
+    from pbss_viz.render import uninterrupted
+
+    child = None
     try:
+        # a signal during the fork would be lost (Python ignores exceptions raised in logging's
+        # at-fork hooks) and the child left to finish: it is held, and raised once the child exists
+        with uninterrupted():
+            child = subprocess.Popen([sys.executable, "-m", "pbss_engine.cli", *argv], env=env)
         return child.wait()
     except KeyboardInterrupt as e:
+        if child is None:
+            raise
         # the child stops as it would by itself (its finished files kept, one line said) and its exit
         # status is ours. Ctrl-C reached it too (one process group); a SIGTERM to this process is passed on.
         if type(e) is not KeyboardInterrupt:

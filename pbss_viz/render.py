@@ -115,7 +115,7 @@ def render_model(scene: Scene, *, zoom: float = 1.0, floor: bool = False) -> muj
 
 
 @contextlib.contextmanager
-def _uninterrupted() -> Iterator[None]:
+def uninterrupted() -> Iterator[None]:
     """Ctrl-C and SIGTERM wait for the end of the block (in the main thread, where Python runs
     signal handlers): a signal that arrives meanwhile is raised again when the block is done."""
     if threading.current_thread() is not threading.main_thread():
@@ -157,7 +157,7 @@ class TrialRenderer:
         self.camera: str | mujoco.MjvCamera = self.cfg.camera  # a scene camera's name, or a free camera
 
     def close(self) -> None:
-        with _uninterrupted():  # a GL context freed half-way fails again when collected, noisily
+        with uninterrupted():  # a GL context freed half-way fails again when collected, noisily
             self.renderer.close()
 
     def __enter__(self) -> TrialRenderer:
@@ -289,7 +289,11 @@ class VideoWriter:
         self.frames = 0
 
     def add(self, img: np.ndarray) -> None:
-        self._w.append_data(img)
+        if self.frames == 0:  # the first frame starts ffmpeg: a signal during that fork would be lost
+            with uninterrupted():  # (Python ignores exceptions raised in logging's at-fork hooks)
+                self._w.append_data(img)
+        else:
+            self._w.append_data(img)
         self.frames += 1
 
     def close(self) -> None:
