@@ -68,9 +68,8 @@ from pbss_engine.orchestration.executors import simulate
 from pbss_engine.progress import Reporter, task
 from pbss_engine.sampling import Candidate, sample_candidates
 from pbss_engine.sampling.prefilter import object_physics, reason_kind, split
-from pbss_engine.sim.interface import PhysicsBackend
 from pbss_engine.transforms import Pose
-from pbss_engine.trials.runner import Trajectory, TrialConfig
+from pbss_engine.trials.runner import Trajectory
 from pbss_engine.trials.scene import PhysicsConfig, Scene, prepare_scene
 
 
@@ -522,7 +521,7 @@ class RunFolder:
         if simulate_with is not None:
             conf_trajs = simulate_with(conf_cands) if conf_cands else []
         else:
-            conf_trajs = simulate_confirmations(out / "scene" / "scene.xml", conf_cands, cfg.trial, workers=workers)
+            conf_trajs = simulate(out / "scene" / "scene.xml", conf_cands, cfg.trial, workers=workers)
         confirmed = confirm(results, prep.candidates, conf_cands, conf_trajs, cfg.metric, extra=self.extra)
         timings["confirmation"] = time.perf_counter() - t0
 
@@ -668,13 +667,6 @@ def _check_out(out: Path, digest: str, force: bool) -> list[Path]:
     return []
 
 
-def simulate_confirmations(scene_xml: Path, candidates: Sequence[Candidate], trial: TrialConfig, *,
-                           workers: int, physics: PhysicsBackend | str = PhysicsBackend.MUJOCO) -> list[Trajectory]:
-    """The confirmation trials of ``candidates`` in the run's own copy of its scene, on ``workers``
-    threads (a run's own confirmations go through its executor: :mod:`pbss_engine.orchestration`)."""
-    return simulate(scene_xml, candidates, trial, workers=workers, physics=physics)
-
-
 @dataclass(frozen=True)
 class LoadedRun:
     folder: Path
@@ -730,7 +722,7 @@ def rescore_run(
                         extra=extra)
     missing = missing_confirmations(results, run.candidates, confirmed)
     if simulate_missing and missing:
-        new = simulate_confirmations(run.scene_xml, missing, run.config.trial, workers=workers or (os.cpu_count() or 1))
+        new = simulate(run.scene_xml, missing, run.config.trial, workers=workers)  # 0: every core
         ids = {c.id for c in missing}
         # the file is rewritten whole: its earlier trials with their replay states (a run loaded
         # without them could not be written beside the new ones, which have them)
