@@ -277,6 +277,35 @@ def test_rescore_stays_pure_and_confirms_only_when_asked(slippery_run: Path, tmp
     assert (run / "rescored" / "grasps.xml").read_bytes() == (slippery_run / "grasps.xml").read_bytes()
 
 
+def test_rescore_confirm_simulates_with_the_runs_physics_engine(slippery_run: Path, tmp_path: Path,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    """The confirmations a rescore adds run on the engine the run's own trials used (run.json's
+    physics_backend), not always MuJoCo C."""
+    import shutil
+
+    from pbss_engine.orchestration import run_folder
+
+    run = tmp_path / "run"
+    shutil.copytree(slippery_run, run)
+    for name in ("confirmations.json", "confirmations.npz"):
+        (run / name).unlink()
+    record = json.loads((run / "run.json").read_text())
+    record["config"]["physics_backend"] = "warp"  # as a run made with --physics warp records it
+    (run / "run.json").write_text(json.dumps(record))
+    engines: list[object] = []
+    real = run_folder.simulate
+
+    def watched(*args: object, physics: object = "mujoco", **kw: object) -> object:
+        engines.append(physics)
+        return real(*args, **kw)  # simulated on MuJoCo C here: the Warp kernels take minutes to compile
+
+    monkeypatch.setattr(run_folder, "simulate", watched)
+    loaded = run_folder.load_run(run)
+    assert loaded.config.physics_backend == "warp"
+    run_folder.rescore_run(loaded, loaded.config.metric, simulate_missing=True, workers=1)
+    assert engines == ["warp"]
+
+
 # -- a tug after the lift (off by default) --------------------------------------------------------
 
 

@@ -722,7 +722,8 @@ def rescore_run(
                         extra=extra)
     missing = missing_confirmations(results, run.candidates, confirmed)
     if simulate_missing and missing:
-        new = simulate(run.scene_xml, missing, run.config.trial, workers=workers)  # 0: every core
+        new = simulate(run.scene_xml, missing, run.config.trial, workers=workers,  # 0: every core
+                       physics=run.config.physics_backend)  # the engine the run's own trials used
         ids = {c.id for c in missing}
         # the file is rewritten whole: its earlier trials with their replay states (a run loaded
         # without them could not be written beside the new ones, which have them)
