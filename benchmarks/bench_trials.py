@@ -11,12 +11,14 @@ longer score good or discovered (the exact half of ``stop``: the steps it alone 
 
     python benchmarks/bench_trials.py [--objects A0 B2 C4 D1 E3 G2 G4] [--trials 150] [--workers 2]
                                       [--variants base hold150 ...]
-    python benchmarks/bench_trials.py --pipeline [--objects ...]
+    python benchmarks/bench_trials.py --pipeline [--objects ...] [--after early_stop=true decomposition.threshold=0.08 ...]
 
 ``--pipeline`` instead runs every candidate of each object through ``run_pipeline`` twice, with
 ``early_stop`` off (full trials, the protocol before it) and on, and prints the paper's time per
 valid grasp (sampling + scene − CoACD + simulation + confirmation, wall seconds / valid grasps),
 the CPU seconds per valid grasp (every thread) and how many candidates keep their outcome.
+``--after KEY=VALUE ...`` sets the second column's config keys instead (default ``early_stop=true``;
+values are JSON, e.g. ``decomposition.convex_ratio=0.98``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import sys
 import time
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from pbss_engine.config import RunConfig, load_config
@@ -58,6 +61,10 @@ VARIANTS = {v.name: v for v in (
     Variant("lift150", "lift 150, hold 150 steps", {"lift_steps": 150, "hold_steps": 150}),
     Variant("ccd", "ccd_iterations 12, ccd_tolerance 1e-4", opt={"ccd_iterations": 12, "ccd_tolerance": 1e-4}),
     Variant("solver", "solver tolerance 1e-6, 20 iterations", opt={"tolerance": 1e-6, "iterations": 20}),
+    Variant("nomulti", "one contact per geom pair (MuJoCo's multi-contact CCD off: mjDSBL_MULTICCD)",
+            opt={"disableflags": int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)}),
+    Variant("stopnm", "stop once decided, and multi-contact CCD off",
+            {"stop_when_decided": MetricConfig()}, opt={"disableflags": int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)}),
 )}
 
 
@@ -98,7 +105,7 @@ def simulate_variant(scene_xml: str, cands: list[Candidate], cfg: RunConfig, v: 
     return trajs, time.process_time() - c0, trial
 
 
-def pipeline_table(objects: list[str], workers: int) -> int:
+def pipeline_table(objects: list[str], workers: int, after: dict[str, object] | None = None) -> int:
     import json
     import tempfile
 
@@ -106,7 +113,8 @@ def pipeline_table(objects: list[str], workers: int) -> int:
     from pbss_engine.orchestration.stages import run_stages
 
     work = Path(tempfile.mkdtemp(prefix="pbss_bench_trials_"))
-    cols = {False: "full trials", True: "early stop"}
+    after = {"early_stop": True} if after is None else after
+    cols = {False: "full trials", True: "early stop" if after == {"early_stop": True} else "after"}
     tot: dict[bool, list[float]] = {k: [0.0, 0.0, 0.0, 0.0] for k in cols}  # pipeline s, CPU s, valid, steps
     same = [0, 0]
     lines = []
@@ -114,7 +122,7 @@ def pipeline_table(objects: list[str], workers: int) -> int:
         res = {}
         for stop in cols:
             cfg = load_config(None, {"object": str(DATA / f"{o}.obj"), "gripper": "franka_hand", "fit_to_gripper": True,
-                                     "workers": workers, "early_stop": stop})
+                                     "workers": workers, **(after if stop else {})})
             c0 = time.process_time()
             summary, results = run_stages(cfg, out=work / f"{o}_{int(stop)}", force=True)
             cpu_s = time.process_time() - c0
@@ -136,7 +144,9 @@ def pipeline_table(objects: list[str], workers: int) -> int:
     print(f"run_pipeline on {', '.join(objects)} (franka_hand, fitted, CoACD cached), {workers} workers")
     hdr = (f"{'obj':5s} {'cands':>6s} " + " ".join(f"{'valid':>6s} {'s/grasp':>8s} {'CPU/gr':>8s} {'steps':>9s}" for _ in cols)
            + f" {'same':>7s}")
-    print(f"{'':12s} {'--- full trials (before) ---':>34s} {'--- early stop (after) ---':>34s}")
+    if cols[True] == "after":
+        print("after: " + " ".join(f"{k}={v}" for k, v in after.items()))
+    print(f"{'':12s} {'--- full trials (before) ---':>34s} {f'--- {cols[True]} (after) ---':>34s}")
     print(hdr)
     print("-" * len(hdr))
     for line in lines:
@@ -158,6 +168,8 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=150, help="candidates per object, a seeded subset (default 150)")
     ap.add_argument("--workers", type=int, default=2, help="rollout threads (default 2)")
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), help=f"among {' '.join(VARIANTS)}")
+    ap.add_argument("--after", nargs="*", default=None, metavar="KEY=VALUE",
+                    help="with --pipeline: the second column's config keys (default early_stop=true)")
     ap.add_argument("--pipeline", action="store_true",
                     help="whole runs, early stop off and on: time per valid grasp and label agreement (default: off)")
     args = ap.parse_args()
@@ -165,7 +177,16 @@ def main() -> int:
         print(f"EGAD meshes not found at {DATA.resolve()}: this benchmark needs ../shared/data/egad_eval", file=sys.stderr)
         return 2
     if args.pipeline:
-        return pipeline_table(args.objects, args.workers)
+        import json
+
+        after = None
+        if args.after:
+            try:
+                after = {k: json.loads(v) for k, v in (a.split("=", 1) for a in args.after)}
+            except ValueError:
+                print("--after takes KEY=VALUE pairs with JSON values, e.g. early_stop=true", file=sys.stderr)
+                return 2
+        return pipeline_table(args.objects, args.workers, after)
     unknown = [v for v in args.variants if v not in VARIANTS]
     if unknown:
         print(f"unknown variants {unknown}: choose among {' '.join(VARIANTS)}", file=sys.stderr)

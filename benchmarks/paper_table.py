@@ -70,7 +70,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--objects", nargs="*", default=list(OBJECTS), help="EGAD objects (fitted to the opening)")
     ap.add_argument("--ycb", nargs="*", default=None,
-                    help="YCB objects at real size, by file stem (default: every one in ../shared/data/ycb)")
+                    help="YCB objects at real size, by file stem (default, or --ycb alone: every one in ../shared/data/ycb)")
+    ap.add_argument("--no-ycb", action="store_true", help="leave the YCB objects out")
     ap.add_argument("--shapes", nargs="*", default=list(SHAPES), help="analytic shapes for similarity")
     ap.add_argument("--gripper", default="franka_hand")
     ap.add_argument("--robust-max", type=int, default=100, help="good grasps re-simulated per object")
@@ -106,7 +107,7 @@ def main() -> int:
         return load_config(None, {"object": str(mesh), "gripper": args.gripper, "fit_to_gripper": fit,
                                   "workers": workers, "bodies": bodies})
 
-    ycb = args.ycb if args.ycb is not None else sorted(p.stem for p in YCB.glob("*.obj"))
+    ycb = [] if args.no_ycb else args.ycb or sorted(p.stem for p in YCB.glob("*.obj"))
     jobs = [(o, config(DATA / f"{o}.obj", True)) for o in args.objects]
     jobs += [(y, config(YCB / f"{y}.obj", False, "largest")) for y in ycb]
     jobs += [(spec, config(p, False)) for spec, p in shape_files.items()]
