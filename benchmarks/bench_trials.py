@@ -18,7 +18,7 @@ longer score good or discovered (the exact half of ``stop``: the steps it alone 
 valid grasp (sampling + scene − CoACD + simulation + confirmation, wall seconds / valid grasps),
 the CPU seconds per valid grasp (every thread) and how many candidates keep their outcome.
 ``--after KEY=VALUE ...`` sets the second column's config keys instead (default ``early_stop=true``;
-values are JSON, e.g. ``decomposition.convex_ratio=0.98``).
+values are JSON, e.g. ``decomposition.convex_ratio=0.98``), ``--before`` the first column's (default: none).
 """
 
 from __future__ import annotations
@@ -105,7 +105,8 @@ def simulate_variant(scene_xml: str, cands: list[Candidate], cfg: RunConfig, v: 
     return trajs, time.process_time() - c0, trial
 
 
-def pipeline_table(objects: list[str], workers: int, after: dict[str, object] | None = None) -> int:
+def pipeline_table(objects: list[str], workers: int, after: dict[str, object] | None = None,
+                   before: dict[str, object] | None = None) -> int:
     import json
     import tempfile
 
@@ -122,7 +123,7 @@ def pipeline_table(objects: list[str], workers: int, after: dict[str, object] | 
         res = {}
         for stop in cols:
             cfg = load_config(None, {"object": str(DATA / f"{o}.obj"), "gripper": "franka_hand", "fit_to_gripper": True,
-                                     "workers": workers, **(after if stop else {})})
+                                     "workers": workers, **((after if stop else before) or {})})
             c0 = time.process_time()
             summary, results = run_stages(cfg, out=work / f"{o}_{int(stop)}", force=True)
             cpu_s = time.process_time() - c0
@@ -144,6 +145,8 @@ def pipeline_table(objects: list[str], workers: int, after: dict[str, object] | 
     print(f"run_pipeline on {', '.join(objects)} (franka_hand, fitted, CoACD cached), {workers} workers")
     hdr = (f"{'obj':5s} {'cands':>6s} " + " ".join(f"{'valid':>6s} {'s/grasp':>8s} {'CPU/gr':>8s} {'steps':>9s}" for _ in cols)
            + f" {'same':>7s}")
+    if before:
+        print("before: " + " ".join(f"{k}={v}" for k, v in before.items()))
     if cols[True] == "after":
         print("after: " + " ".join(f"{k}={v}" for k, v in after.items()))
     print(f"{'':12s} {'--- full trials (before) ---':>34s} {f'--- {cols[True]} (after) ---':>34s}")
@@ -170,6 +173,8 @@ def main() -> int:
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), help=f"among {' '.join(VARIANTS)}")
     ap.add_argument("--after", nargs="*", default=None, metavar="KEY=VALUE",
                     help="with --pipeline: the second column's config keys (default early_stop=true)")
+    ap.add_argument("--before", nargs="*", default=None, metavar="KEY=VALUE",
+                    help="with --pipeline: the first column's config keys (default: none, the default config)")
     ap.add_argument("--pipeline", action="store_true",
                     help="whole runs, early stop off and on: time per valid grasp and label agreement (default: off)")
     args = ap.parse_args()
@@ -179,14 +184,13 @@ def main() -> int:
     if args.pipeline:
         import json
 
-        after = None
-        if args.after:
-            try:
-                after = {k: json.loads(v) for k, v in (a.split("=", 1) for a in args.after)}
-            except ValueError:
-                print("--after takes KEY=VALUE pairs with JSON values, e.g. early_stop=true", file=sys.stderr)
-                return 2
-        return pipeline_table(args.objects, args.workers, after)
+        try:
+            after, before = ({k: json.loads(v) for k, v in (a.split("=", 1) for a in pairs)} if pairs else None
+                             for pairs in (args.after, args.before))
+        except ValueError:
+            print("--after and --before take KEY=VALUE pairs with JSON values, e.g. early_stop=true", file=sys.stderr)
+            return 2
+        return pipeline_table(args.objects, args.workers, after, before)
     unknown = [v for v in args.variants if v not in VARIANTS]
     if unknown:
         print(f"unknown variants {unknown}: choose among {' '.join(VARIANTS)}", file=sys.stderr)

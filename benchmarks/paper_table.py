@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import platform
 import sys
@@ -72,6 +73,8 @@ def main() -> int:
     ap.add_argument("--ycb", nargs="*", default=None,
                     help="YCB objects at real size, by file stem (default, or --ycb alone: every one in ../shared/data/ycb)")
     ap.add_argument("--no-ycb", action="store_true", help="leave the YCB objects out")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", dest="overrides",
+                    help="config keys on top of the default config, JSON values (e.g. decomposition.convex_ratio=0.98)")
     ap.add_argument("--shapes", nargs="*", default=list(SHAPES), help="analytic shapes for similarity")
     ap.add_argument("--gripper", default="franka_hand")
     ap.add_argument("--robust-max", type=int, default=100, help="good grasps re-simulated per object")
@@ -103,9 +106,15 @@ def main() -> int:
         shape_mesh(shape).export(p)
         shape_files[spec] = p
 
+    try:
+        overrides = {k: json.loads(v) for k, v in (a.split("=", 1) for a in args.overrides)}
+    except ValueError:
+        print("--set takes KEY=VALUE pairs with JSON values, e.g. early_stop=true", file=sys.stderr)
+        return 2
+
     def config(mesh: Path, fit: bool, bodies: str = "refuse") -> RunConfig:
         return load_config(None, {"object": str(mesh), "gripper": args.gripper, "fit_to_gripper": fit,
-                                  "workers": workers, "bodies": bodies})
+                                  "workers": workers, "bodies": bodies, **overrides})
 
     ycb = [] if args.no_ycb else args.ycb or sorted(p.stem for p in YCB.glob("*.obj"))
     jobs = [(o, config(DATA / f"{o}.obj", True)) for o in args.objects]
@@ -149,7 +158,8 @@ def main() -> int:
     print(f"PBSS paper table - {datetime.date.today().isoformat()}")
     print(f"machine: {cpu_name()}, {cores} cores ({workers} workers), {platform.platform()}")
     print(f"versions: pbss {v['pbss']}, mujoco {v['mujoco']}, coacd {v['coacd']}, python {v['python']}")
-    print(f"gripper {gripper.name}; EGAD objects {' '.join(args.objects)} (fit to the opening); default config")
+    print(f"gripper {gripper.name}; EGAD objects {' '.join(args.objects)} (fit to the opening); default config"
+          + "".join(f", {k}={json.dumps(v)}" for k, v in overrides.items()))
     load_end = os.getloadavg()
     print(f"load average (1/5/15 min) at start {' '.join(f'{x:.2f}' for x in load_start)}, at end "
           f"{' '.join(f'{x:.2f}' for x in load_end)}: above {cores} the cores were shared and wall times inflate")

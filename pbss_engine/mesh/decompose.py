@@ -64,7 +64,10 @@ class DecompositionConfig:
     decimate: bool = True
     seed: int = 0
     simplify_faces: int = 0
-    convex_ratio: float = 0.0
+    # an object >= 99 % as voluminous as its convex hull is its own hull: on the EGAD set A0 and C0,
+    # 98.9-99.0 % of labels as with CoACD's hulls (two CoACD seeds: 98.5 %), 3.5x cheaper trials;
+    # at 0.98 C1 and G0 (98.3 / 98.6 %) would skip too, at 94 / 90 % agreement (docs/benchmarks.md)
+    convex_ratio: float = 0.99
     method: str = "coacd"
     vhacd_resolution: int = 100_000
     vhacd_error: float = 1.0
