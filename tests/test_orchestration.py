@@ -10,7 +10,11 @@ import multiprocessing
 import os
 import signal
 import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
+from typing import Any, TypeVar
 
 import pytest
 import trimesh
@@ -20,11 +24,18 @@ from pbss_engine.cli.args import deprecated_where, run_config
 from pbss_engine.config import load_config
 from pbss_engine.io.trajectories import load_trajectories
 from pbss_engine.orchestration import batch
-from pbss_engine.orchestration.executors import ProcessExecutor, SimScene, WorkerDied, make_executor
+from pbss_engine.orchestration.executors import (
+    ProcessExecutor,
+    SimScene,
+    ThreadExecutor,
+    WorkerDied,
+    make_executor,
+)
 from pbss_engine.orchestration.run_folder import load_run
-from pbss_engine.orchestration.stages import run_pipeline, unit_size
+from pbss_engine.orchestration.stages import ObjectRun, drive, run_pipeline, unit_size
 
 ROOT = Path(__file__).resolve().parents[1]
+T = TypeVar("T")
 SMALL = {"gripper": "franka_hand", "max_candidates": 12, "sampler.num_samples": 50, "trial.batch_size": 8,
          "chunk_size": 3}
 
@@ -131,3 +142,88 @@ def test_batch_executor_local_is_threads(box: Path) -> None:
     assert deprecated_where(args) == ["--executor local is deprecated: use --executor threads (the same)"]
     assert args.executor == "threads"
     assert run_config(args).backend == "threads"  # a batch's own flag: the objects' configs keep their default
+
+
+def _dies_preparing(marker: str, dies: tuple[str, ...], fn: Any, cfg: Any, *args: Any) -> Any:
+    """``fn`` in a preparation worker, which dies (as a CoACD crash or an OOM kill would) the first
+    time it prepares an object named in ``dies``, and every time for one named ``always``; the
+    other objects start only once those have died (so they die with them, in flight)."""
+    name = Path(cfg.object).stem
+    flag = Path(marker) / name
+    if name == "always" or (name in dies and not flag.exists()):
+        flag.touch()
+        os._exit(1)
+    t_end = time.monotonic() + 120
+    while not all((Path(marker) / d).exists() for d in dies) and time.monotonic() < t_end:
+        time.sleep(0.05)
+    return fn(cfg, *args)
+
+
+class _DyingPreparations(ThreadExecutor):
+    """Threads, whose spawned preparation workers die on the objects named."""
+
+    def __init__(self, marker: Path, dies: tuple[str, ...], *, slots: int) -> None:
+        super().__init__(workers=2, prepare_workers=slots)
+        self._marker, self._dies = str(marker), dies
+
+    def submit_prepare(self, fn: Callable[..., T], *args: Any) -> Future[T]:
+        return super().submit_prepare(_dies_preparing, self._marker, self._dies, fn, *args)
+
+
+def _drive_dying(objects: list[Path], dies: tuple[str, ...], cache_dir: Path, tmp_path: Path, *, slots: int,
+                 ) -> tuple[list[ObjectRun], list[tuple[str, str]]]:
+    marker = tmp_path / "died"
+    marker.mkdir()
+    runs = [ObjectRun(p.stem, load_config(None, {**SMALL, "object": str(p), "workers": 2}), tmp_path / "ds" / p.stem)
+            for p in objects]
+    events: list[tuple[str, str]] = []
+    ex = _DyingPreparations(marker, dies, slots=slots)
+
+    def on_done(run: ObjectRun) -> None:
+        run.finish(ex)
+        run.drop(ex)
+        events.append((run.name, "done"))
+
+    try:
+        drive(runs, ex, cache_dir=cache_dir, keep_going=True, on_done=on_done,
+              on_failed=lambda run, message: events.append((run.name, message)))
+    finally:
+        ex.close()
+    return runs, events
+
+
+def test_preparations_killed_with_their_pool_are_prepared_again(threads_run: Path, box: Path, cache_dir: Path,
+                                                                 tmp_path: Path) -> None:
+    """A preparation worker that dies takes the pool and every preparation in flight with it: a new
+    pool prepares them all again, and the runs are those of an undisturbed run, byte for byte.
+    (Where two die, one on its retry, that one may fail: the retries count deaths of the pool, not its own.)"""
+    other = tmp_path / "obj" / "tall.obj"
+    other.parent.mkdir()
+    trimesh.creation.box((0.03, 0.03, 0.06)).export(other)
+    runs, events = _drive_dying([box, other], ("box",), cache_dir, tmp_path, slots=2)
+    assert sorted(events) == [("box", "done"), ("tall", "done")]
+    assert not any(r.failed for r in runs) and sorted(r.attempts for r in runs) == [1, 2]  # the retry goes to the future seen first
+    _same_run(threads_run, tmp_path / "ds" / "box")
+
+
+def test_a_preparation_that_kills_its_pool_twice_fails_its_object(cache_dir: Path, tmp_path: Path) -> None:
+    """It is prepared once more on a new pool, then fails with the pool's error."""
+    always = tmp_path / "obj" / "always.obj"
+    always.parent.mkdir()
+    trimesh.creation.box((0.03, 0.03, 0.06)).export(always)
+    runs, events = _drive_dying([always], (), cache_dir, tmp_path, slots=1)
+    assert events == [("always", "BrokenProcessPool: A process in the process pool was terminated abruptly "
+                                 "while the future was running or pending.")]
+    assert [(r.failed, r.attempts) for r in runs] == [(True, 2)]
+
+
+@pytest.mark.xfail(strict=True, raises=BrokenProcessPool,
+                   reason="the pool that killed the failed object's last try is not replaced: the next "
+                          "object's preparation is submitted to it and its error ends the whole drive")
+def test_the_object_after_one_that_kills_its_pool_twice_is_prepared(box: Path, cache_dir: Path,
+                                                                     tmp_path: Path) -> None:
+    always = tmp_path / "obj" / "always.obj"
+    always.parent.mkdir()
+    trimesh.creation.box((0.03, 0.03, 0.06)).export(always)
+    _, events = _drive_dying([always, box], (), cache_dir, tmp_path, slots=1)
+    assert [e[0] for e in events] == ["always", "box"] and events[1][1] == "done"
