@@ -201,7 +201,171 @@ class ObjectRun:
 OnUnit = Callable[[ObjectRun, list[Trajectory], list[CandidateResult]], None]
 
 
-def drive(
+@dataclass(frozen=True)
+class _Hooks:
+    """What :func:`drive` tells its caller (and ``check``, which may stop it); see there."""
+
+    on_unit: OnUnit | None
+    on_done: Callable[[ObjectRun], None] | None
+    on_failed: Callable[[ObjectRun, str], None] | None
+    on_round: Callable[[], None] | None
+    check: Callable[[], None] | None
+
+
+class _Driver:
+    """:func:`drive`'s loop and its state: the futures in flight (with their object, and their unit,
+    None for a preparation), the units queued for simulation, the objects still to prepare and the
+    objects prepared and not yet finished or failed."""
+
+    def __init__(self, executor: Executor, hooks: _Hooks, *, cache_dir: Path | None, keep_going: bool) -> None:
+        self.executor, self.hooks = executor, hooks
+        self.cache_dir, self.keep_going = cache_dir, keep_going
+        self.inflight: dict[Future[Any], tuple[ObjectRun, Unit | None]] = {}
+        self.units: deque[tuple[ObjectRun, Unit]] = deque()
+        self.to_prepare: deque[ObjectRun] = deque()
+        self.waiting: set[int] = set()  # objects prepared and not yet finished or failed
+
+    def run(self, runs: Sequence[ObjectRun]) -> None:
+        """Every unit of ``runs``, round by round of finished futures."""
+        self.to_prepare = deque(r for r in runs if r.prep is None)
+        self._check()
+        for run in runs:
+            if run.prep is not None:  # started by the caller
+                self._start(run)
+        while self.to_prepare or self.units or self.inflight:
+            self._submit_units()
+            self._submit_prepares()
+            if not self.inflight:
+                continue
+            finished, _ = wait(list(self.inflight), return_when=FIRST_COMPLETED)
+            for fut in finished:
+                if fut not in self.inflight:
+                    continue  # a preparation submitted again after its pool crashed
+                run, unit = self.inflight.pop(fut)
+                self._collect(fut, run, unit)
+            if self.hooks.on_round is not None:
+                self.hooks.on_round()
+
+    def _check(self) -> None:
+        if self.hooks.check is not None:
+            self.hooks.check()
+
+    def _done(self, run: ObjectRun) -> None:
+        self.waiting.discard(id(run))
+        if self.hooks.on_done is not None:
+            self.hooks.on_done(run)
+
+    def _fail(self, run: ObjectRun, message: str) -> None:
+        run.failed = True
+        self.waiting.discard(id(run))
+        run.drop(self.executor)
+        if self.hooks.on_failed is not None:
+            self.hooks.on_failed(run, message)
+
+    def _start(self, run: ObjectRun, prep: Prepared | None = None) -> None:
+        """Its units into the queue (``prep``: start the object first)."""
+        if prep is not None:
+            run.start(prep)
+        self.waiting.add(id(run))
+        self.units.extend((run, u) for u in run.planned)
+        run.planned = []
+        if run.outstanding == 0:
+            self._done(run)
+
+    def _slots(self, *, prepares: bool) -> int:
+        """Slots of the executor in use by preparations (or by simulation units)."""
+        return sum(1 for _, u in self.inflight.values() if (u is None) == prepares)
+
+    def _submit_units(self) -> None:
+        """Queued units onto the free chunk slots (those of a failed object are dropped)."""
+        while self.units and self._slots(prepares=False) < self.executor.chunk_slots:
+            run, unit = self.units.popleft()
+            if not run.failed:
+                self.inflight[self.executor.submit_chunk(run.scene, unit.candidates)] = (run, unit)
+
+    def _submit_prepares(self) -> None:
+        """Objects to prepare onto the free preparation slots, while few prepared objects wait."""
+        ex = self.executor
+        while (self.to_prepare and self._slots(prepares=True) < ex.prepare_slots
+               and len(self.waiting) <= ex.prepare_slots + 1):
+            run = self.to_prepare.popleft()
+            try:
+                run.claim()
+            except PbssError as e:
+                if not self.keep_going:
+                    raise
+                self._fail(run, str(e))
+                continue
+            self._submit_prepare(run)
+
+    def _submit_prepare(self, run: ObjectRun) -> None:
+        run.attempts += 1
+        run.t_start = time.perf_counter()
+        mesh = None
+        if self.executor.ships_files:
+            try:
+                mesh = (Path(run.cfg.object).name, Path(run.cfg.object).read_bytes())
+            except OSError as e:
+                self._fail(run, f"cannot read object '{run.cfg.object}' ({e.strerror}): check the path")
+                return
+        # a cluster's workers keep their own cache ($PBSS_CACHE or ~/.cache/pbss there)
+        cache = None if self.executor.own_cache or self.cache_dir is None else str(self.cache_dir)
+        self.inflight[self.executor.submit_prepare(prepare_unit, run.cfg, cache, mesh)] = (run, None)
+
+    def _collect(self, fut: Future[Any], run: ObjectRun, unit: Unit | None) -> None:
+        """One finished future of ``run``: its preparation (``unit`` None) or one of its units."""
+        error = fut.exception()
+        if error is not None and unit is None and self.executor.crashed(error) and run.attempts < 2:
+            self._recover(run)
+        elif error is not None:
+            self._error(run, unit, error)
+        elif run.failed:
+            pass
+        elif unit is None:
+            self._prepared(run, fut.result())
+        else:
+            trajs, seconds = fut.result()
+            self._simulated(run, unit, trajs, seconds)
+
+    def _recover(self, run: ObjectRun) -> None:
+        """``run``'s preparation died with the pool, and so did the other preparations in flight:
+        a new pool, and every one of them again (a second crash of ``run``'s is its error)."""
+        self.executor.recover()
+        for fut, (other, unit) in list(self.inflight.items()):
+            if unit is None:
+                self.inflight.pop(fut)
+                other.attempts -= 1
+                self._submit_prepare(other)
+        self._submit_prepare(run)
+
+    def _error(self, run: ObjectRun, unit: Unit | None, error: BaseException) -> None:
+        """A preparation or unit that raised: the run fails (keep_going), else the error is raised."""
+        cause = unwrap(error)
+        if not self.keep_going or not isinstance(cause, Exception):
+            raise cause
+        if not run.failed:
+            msg = describe(error)
+            self._fail(run, msg if unit is None else f"simulation failed: {msg}")
+
+    def _prepared(self, run: ObjectRun, prep: Prepared) -> None:
+        try:
+            self._start(run, prep)
+        except PbssError as e:
+            if not self.keep_going:
+                raise
+            self._fail(run, str(e))
+
+    def _simulated(self, run: ObjectRun, unit: Unit, trajs: list[Trajectory], seconds: float) -> None:
+        """A finished unit: saved, and every unit now next in candidate order handed on."""
+        for ready, results in run.add(unit, trajs, seconds):
+            if self.hooks.on_unit is not None:
+                self.hooks.on_unit(run, ready, results)
+            self._check()
+        if run.outstanding == 0:
+            self._done(run)
+
+
+def drive(  # noqa: PLR0913 - a public signature (batch, run, tests); every option is keyword-only
     runs: Sequence[ObjectRun],
     executor: Executor,
     *,
@@ -224,115 +388,8 @@ def drive(
     is marked failed (``on_failed`` with the reason) and the others go on; otherwise its error
     is raised.
     """
-    inflight: dict[Future[Any], tuple[ObjectRun, Unit | None]] = {}
-    units: deque[tuple[ObjectRun, Unit]] = deque()
-    to_prepare = deque(r for r in runs if r.prep is None)
-    waiting: set[int] = set()  # objects prepared and not yet finished or failed
-
-    def done(run: ObjectRun) -> None:
-        waiting.discard(id(run))
-        if on_done is not None:
-            on_done(run)
-
-    def fail(run: ObjectRun, message: str) -> None:
-        run.failed = True
-        waiting.discard(id(run))
-        run.drop(executor)
-        if on_failed is not None:
-            on_failed(run, message)
-
-    def start(run: ObjectRun, prep: Prepared | None = None) -> None:
-        """Its units into the queue (``prep``: start the object first)."""
-        if prep is not None:
-            run.start(prep)
-        waiting.add(id(run))
-        units.extend((run, u) for u in run.planned)
-        run.planned = []
-        if run.outstanding == 0:
-            done(run)
-
-    def submit_prepare(run: ObjectRun) -> None:
-        run.attempts += 1
-        run.t_start = time.perf_counter()
-        mesh = None
-        if executor.ships_files:
-            try:
-                mesh = (Path(run.cfg.object).name, Path(run.cfg.object).read_bytes())
-            except OSError as e:
-                fail(run, f"cannot read object '{run.cfg.object}' ({e.strerror}): check the path")
-                return
-        # a cluster's workers keep their own cache ($PBSS_CACHE or ~/.cache/pbss there)
-        cache = None if executor.own_cache or cache_dir is None else str(cache_dir)
-        inflight[executor.submit_prepare(prepare_unit, run.cfg, cache, mesh)] = (run, None)
-
-    def slots(prepares: bool) -> int:
-        return sum(1 for _, u in inflight.values() if (u is None) == prepares)
-
-    if check is not None:
-        check()
-    for run in runs:
-        if run.prep is not None:  # started by the caller
-            start(run)
-    while to_prepare or units or inflight:
-        while units and slots(prepares=False) < executor.chunk_slots:
-            run, next_unit = units.popleft()
-            if not run.failed:
-                inflight[executor.submit_chunk(run.scene, next_unit.candidates)] = (run, next_unit)
-        while to_prepare and slots(prepares=True) < executor.prepare_slots and len(waiting) <= executor.prepare_slots + 1:
-            run = to_prepare.popleft()
-            try:
-                run.claim()
-            except PbssError as e:
-                if not keep_going:
-                    raise
-                fail(run, str(e))
-                continue
-            submit_prepare(run)
-        if not inflight:
-            continue
-        finished, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
-        for fut in finished:
-            if fut not in inflight:
-                continue  # a preparation submitted again after its pool crashed
-            run, unit = inflight.pop(fut)
-            error = fut.exception()
-            if error is not None and unit is None and executor.crashed(error) and run.attempts < 2:
-                executor.recover()  # the other preparations in flight died with the pool: again
-                for f2, (r2, u2) in list(inflight.items()):
-                    if u2 is None:
-                        inflight.pop(f2)
-                        r2.attempts -= 1
-                        submit_prepare(r2)
-                submit_prepare(run)
-                continue
-            if error is not None:
-                cause = unwrap(error)
-                if not keep_going or not isinstance(cause, Exception):
-                    raise cause
-                if not run.failed:
-                    msg = describe(error)
-                    fail(run, msg if unit is None else f"simulation failed: {msg}")
-                continue
-            if run.failed:
-                continue
-            if unit is None:
-                try:
-                    start(run, fut.result())
-                except PbssError as e:
-                    if not keep_going:
-                        raise
-                    fail(run, str(e))
-                continue
-            trajs, seconds = fut.result()
-            for ready, results in run.add(unit, trajs, seconds):
-                if on_unit is not None:
-                    on_unit(run, ready, results)
-                if check is not None:
-                    check()
-            if run.outstanding == 0:
-                done(run)
-        if on_round is not None:
-            on_round()
+    hooks = _Hooks(on_unit=on_unit, on_done=on_done, on_failed=on_failed, on_round=on_round, check=check)
+    _Driver(executor, hooks, cache_dir=cache_dir, keep_going=keep_going).run(runs)
 
 
 def candidates_digest(candidates: Sequence[Candidate]) -> str:
@@ -345,7 +402,7 @@ def counts_text(counts: dict[str, int]) -> str:
     return " ".join(f"{k} {counts[k]}" for k in order if k in counts and (counts[k] or k in ("good", "bad")))
 
 
-def run_pipeline(
+def run_pipeline(  # noqa: PLR0913 - a public signature; every option is keyword-only
     cfg: RunConfig,
     *,
     out: Path | None = None,
@@ -373,7 +430,7 @@ def run_pipeline(
                       inputs=inputs, cancel=cancel, executor=executor)[0]
 
 
-def run_stages(
+def run_stages(  # noqa: PLR0913 - a public signature; every option is keyword-only
     cfg: RunConfig,
     *,
     out: Path | None = None,
