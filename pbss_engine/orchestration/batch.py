@@ -137,7 +137,59 @@ def progress_info(trials: int, seconds: float, failures: dict[str, str]) -> str:
     return f"{trials} trials, {trials / seconds if seconds > 0 else 0.0:.1f}/s{fails}"
 
 
-def run_batch(
+class _Statuses:
+    """The batch's objects as they end (finished before, done, failed), the failures by name and
+    the trials this invocation simulated: what :func:`drive` tells :func:`run_batch`."""
+
+    def __init__(self, items: Sequence[BatchItem], executor: Executor) -> None:
+        self.executor = executor
+        self.paths = {item.name: item.path for item in items}
+        self.by_name: dict[str, ObjectStatus] = {}
+        self.failures: dict[str, str] = {}
+        self.trials = 0
+
+    def to_do(self, base: RunConfig, items: Sequence[BatchItem], out: Path, *, force: bool) -> list[ObjectRun]:
+        """The objects still to do; those an earlier batch finished with this config are ended already."""
+        runs: list[ObjectRun] = []
+        for item in items:
+            cfg = replace(base, object=item.path, out=str(out / item.name))
+            folder = out / item.name
+            digest = finished_digest(folder)
+            if digest is not None and digest == config_digest(cfg) and not force:
+                self.by_name[item.name] = _finished_status(item, folder, resumed=True)
+                continue
+            runs.append(ObjectRun(item.name, cfg, folder, force=force))
+        self.failures = {o.name: o.error for o in self.by_name.values() if o.status is ObjectState.FAILED}
+        return runs
+
+    def on_failed(self, run: ObjectRun, message: str) -> None:
+        self.by_name[run.name] = ObjectStatus(run.name, self.paths[run.name], ObjectState.FAILED, error=message)
+        self.failures[run.name] = message
+        log.warning("%s: %s", run.name, message)
+
+    def on_unit(self, run: ObjectRun, trajs: list[Trajectory], _: object) -> None:
+        self.trials += len(trajs)
+
+    def on_done(self, run: ObjectRun) -> None:
+        summary, _ = run.finish(self.executor)
+        run.drop(self.executor)
+        st = _finished_status(BatchItem(run.name, self.paths[run.name]), summary.out, resumed=False)
+        self.by_name[run.name] = st
+        if st.status is ObjectState.FAILED:
+            self.failures[run.name] = st.error
+
+
+def _open_dataset(out: Path) -> None:
+    """``out`` as a dataset folder: new, empty or a batch's (InputError otherwise), marked as a batch's."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out '{out}' is a file: give a folder for the dataset")
+    if out.exists() and any(out.iterdir()) and not (out / INDEX).exists() and not (out / ".pbss-batch").exists():
+        raise InputError(f"--out '{out}' exists and is not a PBSS dataset folder: choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / ".pbss-batch", f"pbss {__version__}\n".encode())
+
+
+def run_batch(  # noqa: PLR0913 - a public signature (pbss batch, benchmarks, tests); options keyword-only
     base: RunConfig,
     items: Sequence[BatchItem],
     *,
@@ -154,60 +206,26 @@ def run_batch(
     (:func:`progress_info` beside it)."""
     t0 = time.perf_counter()
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out '{out}' is a file: give a folder for the dataset")
-    if out.exists() and any(out.iterdir()) and not (out / INDEX).exists() and not (out / ".pbss-batch").exists():
-        raise InputError(f"--out '{out}' exists and is not a PBSS dataset folder: choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out / ".pbss-batch", f"pbss {__version__}\n".encode())
-
-    statuses: dict[str, ObjectStatus] = {}
-    runs: list[ObjectRun] = []
-    paths = {item.name: item.path for item in items}
-    for item in items:
-        cfg = replace(base, object=item.path, out=str(out / item.name))
-        folder = out / item.name
-        digest = finished_digest(folder)
-        if digest is not None and digest == config_digest(cfg) and not force:
-            statuses[item.name] = _finished_status(item, folder, resumed=True)
-            continue
-        runs.append(ObjectRun(item.name, cfg, folder, force=force))
-    trials = 0
-    failures: dict[str, str] = {o.name: o.error for o in statuses.values() if o.status is ObjectState.FAILED}
-
-    def on_failed(run: ObjectRun, message: str) -> None:
-        statuses[run.name] = ObjectStatus(run.name, paths[run.name], ObjectState.FAILED, error=message)
-        failures[run.name] = message
-        log.warning("%s: %s", run.name, message)
-
-    def on_unit(run: ObjectRun, trajs: list[Trajectory], _: object) -> None:
-        nonlocal trials
-        trials += len(trajs)
-
-    def on_done(run: ObjectRun) -> None:
-        summary, _ = run.finish(executor)
-        run.drop(executor)
-        st = _finished_status(BatchItem(run.name, paths[run.name]), summary.out, resumed=False)
-        statuses[run.name] = st
-        if st.status is ObjectState.FAILED:
-            failures[run.name] = st.error
-
+    _open_dataset(out)
+    statuses = _Statuses(items, executor)
+    runs = statuses.to_do(base, items, out, force=force)
     clean = False
     with task(reporter, f"batch of {len(items)} objects ({executor.name})", total=len(items), unit="objects") as shown:
 
         def on_round() -> None:
-            shown.update(len(statuses), info=progress_info(trials, time.perf_counter() - t0, failures))
+            info = progress_info(statuses.trials, time.perf_counter() - t0, statuses.failures)
+            shown.update(len(statuses.by_name), info=info)
 
         try:
-            drive(runs, executor, cache_dir=cache_dir, keep_going=True, on_unit=on_unit, on_done=on_done,
-                  on_failed=on_failed, on_round=on_round)
+            drive(runs, executor, cache_dir=cache_dir, keep_going=True, on_unit=statuses.on_unit,
+                  on_done=statuses.on_done, on_failed=statuses.on_failed, on_round=on_round)
             clean = True
         finally:
             executor.close(wait=clean)  # interrupted: do not wait for a decomposition to end
 
-    ordered = [statuses[i.name] for i in items if i.name in statuses]
+    ordered = [statuses.by_name[i.name] for i in items if i.name in statuses.by_name]
     table = write_index(out, base, ordered, executor=executor.name, table_format=table_format)
-    return BatchSummary(out, executor.name, ordered, trials, time.perf_counter() - t0, table)
+    return BatchSummary(out, executor.name, ordered, statuses.trials, time.perf_counter() - t0, table)
 
 
 def _finished_status(item: BatchItem, folder: Path, *, resumed: bool) -> ObjectStatus:
