@@ -491,7 +491,7 @@ class RunFolder:
         name = name or f"part_{len(list(parts.glob('part_*.npz'))):05d}"
         save_trajectories(parts / f"{name}.npz", trajs)
 
-    def finish(self, prep: Prepared, trajectories: list[Trajectory], *, simulation_s: float, workers: int,
+    def finish(self, prep: Prepared, trajectories: list[Trajectory], *, simulation_s: float, workers: int,  # noqa: PLR0913 - called by stages, pbss_viz
                resumed: int, t_start: float, reporter: Reporter | None = None,
                simulate_with: Callable[[list[Candidate]], list[Trajectory]] | None = None,
                ) -> tuple[RunSummary, list[CandidateResult]]:
