@@ -150,7 +150,7 @@ def agreement_table(results: list[CandidateResult], labels: np.ndarray) -> dict[
             "labels": {r.candidate_id: bool(ok) for r, ok in zip(results, lab, strict=True)}}
 
 
-def validate_poses(
+def validate_poses(  # noqa: PLR0913 - a public signature (pbss validate, pbss_ros, tests); options keyword-only
     transforms: np.ndarray,
     *,
     object_path: Path,
