@@ -24,6 +24,7 @@ import signal
 import sys
 import threading
 import traceback
+from collections.abc import Callable
 from importlib.metadata import entry_points
 from types import ModuleType
 from typing import NoReturn
@@ -113,18 +114,17 @@ def build_parser(plugins: list[ModuleType]) -> argparse.ArgumentParser:
 
 
 def _dispatch(args: argparse.Namespace, parser: argparse.ArgumentParser, plugins: list[ModuleType]) -> int:
-    if args.command == "grippers":
-        return cmd_grippers(args)
-    if args.command == "prepare":
-        return cmd_prepare(args)
-    if args.command == "sample":
-        return cmd_sample(args)
-    if args.command == "run":
-        return cmd_run(args, plugins, command_names(parser))
-    if args.command == "rescore":
-        return cmd_rescore(args)
-    if args.command == "demo":
-        return cmd_demo(args, command_names(parser))
+    """The command's exit code: the engine's own commands by name, the others by the handler they set."""
+    builtin: dict[str, Callable[[], int]] = {
+        "grippers": lambda: cmd_grippers(args),
+        "prepare": lambda: cmd_prepare(args),
+        "sample": lambda: cmd_sample(args),
+        "run": lambda: cmd_run(args, plugins, command_names(parser)),
+        "rescore": lambda: cmd_rescore(args),
+        "demo": lambda: cmd_demo(args, command_names(parser)),
+    }
+    if args.command in builtin:
+        return builtin[args.command]()
     handler = getattr(args, "handler", None)
     if handler is not None:
         return int(handler(args))
