@@ -320,7 +320,7 @@ class _Driver:
         elif error is not None:
             self._error(run, unit, error)
         elif run.failed:
-            pass
+            pass  # a unit of an object that failed in the meantime: dropped
         elif unit is None:
             self._prepared(run, fut.result())
         else:
