@@ -12,7 +12,6 @@ import signal
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -195,14 +194,15 @@ def _drive_dying(objects: list[Path], dies: tuple[str, ...], cache_dir: Path, tm
 def test_preparations_killed_with_their_pool_are_prepared_again(threads_run: Path, box: Path, cache_dir: Path,
                                                                  tmp_path: Path) -> None:
     """A preparation worker that dies takes the pool and every preparation in flight with it: a new
-    pool prepares them all again, and the runs are those of an undisturbed run, byte for byte.
-    (Where two die, one on its retry, that one may fail: the retries count deaths of the pool, not its own.)"""
+    pool prepares them all again, each alone (which one killed it is not known, so no try counts),
+    and the runs are those of an undisturbed run, byte for byte."""
     other = tmp_path / "obj" / "tall.obj"
     other.parent.mkdir()
     trimesh.creation.box((0.03, 0.03, 0.06)).export(other)
     runs, events = _drive_dying([box, other], ("box",), cache_dir, tmp_path, slots=2)
     assert sorted(events) == [("box", "done"), ("tall", "done")]
-    assert not any(r.failed for r in runs) and sorted(r.attempts for r in runs) == [1, 2]  # the retry goes to the future seen first
+    # tall is never charged; box is when its death came alone (tall already prepared by then)
+    assert not any(r.failed for r in runs) and runs[0].attempts in (1, 2) and runs[1].attempts == 1
     _same_run(threads_run, tmp_path / "ds" / "box")
 
 
@@ -217,13 +217,24 @@ def test_a_preparation_that_kills_its_pool_twice_fails_its_object(cache_dir: Pat
     assert [(r.failed, r.attempts) for r in runs] == [(True, 2)]
 
 
-@pytest.mark.xfail(strict=True, raises=BrokenProcessPool,
-                   reason="the pool that killed the failed object's last try is not replaced: the next "
-                          "object's preparation is submitted to it and its error ends the whole drive")
 def test_the_object_after_one_that_kills_its_pool_twice_is_prepared(box: Path, cache_dir: Path,
                                                                      tmp_path: Path) -> None:
+    """The pool that the failed object's last try killed is replaced too: the next object prepares."""
     always = tmp_path / "obj" / "always.obj"
     always.parent.mkdir()
     trimesh.creation.box((0.03, 0.03, 0.06)).export(always)
     _, events = _drive_dying([always, box], (), cache_dir, tmp_path, slots=1)
     assert [e[0] for e in events] == ["always", "box"] and events[1][1] == "done"
+
+
+def test_an_object_prepared_beside_one_that_always_kills_the_pool_is_not_blamed(box: Path, cache_dir: Path,
+                                                                                 tmp_path: Path) -> None:
+    """Both die with the pool; tried again alone, the killer dies on its own twice and fails, and
+    the other, never charged for those deaths, is prepared."""
+    always = tmp_path / "obj" / "always.obj"
+    always.parent.mkdir()
+    trimesh.creation.box((0.03, 0.03, 0.06)).export(always)
+    runs, events = _drive_dying([always, box], ("always",), cache_dir, tmp_path, slots=2)
+    assert sorted(e[0] for e in events) == ["always", "box"]
+    assert dict(events)["box"] == "done" and dict(events)["always"].startswith("BrokenProcessPool")
+    assert [(r.failed, r.attempts) for r in runs] == [(True, 2), (False, 1)]

@@ -224,15 +224,21 @@ class _Driver:
         self.units: deque[tuple[ObjectRun, Unit]] = deque()
         self.to_prepare: deque[ObjectRun] = deque()
         self.waiting: set[int] = set()  # objects prepared and not yet finished or failed
+        # preparations that died with their pool beside others: it is not known which one killed it,
+        # so each is tried again alone (nothing else prepares meanwhile), where a death is its own
+        self.retry: deque[ObjectRun] = deque()
+        self.suspects: set[int] = set()  # in ``retry`` or being tried alone
+        self.order: dict[int, int] = {}
 
     def run(self, runs: Sequence[ObjectRun]) -> None:
         """Every unit of ``runs``, round by round of finished futures."""
         self.to_prepare = deque(r for r in runs if r.prep is None)
+        self.order = {id(r): i for i, r in enumerate(runs)}
         self._check()
         for run in runs:
             if run.prep is not None:  # started by the caller
                 self._start(run)
-        while self.to_prepare or self.units or self.inflight:
+        while self.to_prepare or self.retry or self.units or self.inflight:
             self._submit_units()
             self._submit_prepares()
             if not self.inflight:
@@ -257,6 +263,7 @@ class _Driver:
 
     def _fail(self, run: ObjectRun, message: str) -> None:
         run.failed = True
+        self.suspects.discard(id(run))
         self.waiting.discard(id(run))
         run.drop(self.executor)
         if self.hooks.on_failed is not None:
@@ -286,6 +293,10 @@ class _Driver:
     def _submit_prepares(self) -> None:
         """Objects to prepare onto the free preparation slots, while few prepared objects wait."""
         ex = self.executor
+        if self.suspects:  # one at a time, nothing beside it
+            if self.retry and self._slots(prepares=True) == 0:
+                self._submit_prepare(self.retry.popleft())
+            return
         while (self.to_prepare and self._slots(prepares=True) < ex.prepare_slots
                and len(self.waiting) <= ex.prepare_slots + 1):
             run = self.to_prepare.popleft()
@@ -315,8 +326,10 @@ class _Driver:
     def _collect(self, fut: Future[Any], run: ObjectRun, unit: Unit | None) -> None:
         """One finished future of ``run``: its preparation (``unit`` None) or one of its units."""
         error = fut.exception()
-        if error is not None and unit is None and self.executor.crashed(error) and run.attempts < 2:
-            self._recover(run)
+        if unit is None:
+            self.suspects.discard(id(run))
+        if error is not None and unit is None and self.executor.crashed(error):
+            self._pool_died(run, error)
         elif error is not None:
             self._error(run, unit, error)
         elif run.failed:
@@ -327,16 +340,26 @@ class _Driver:
             trajs, seconds = fut.result()
             self._simulated(run, unit, trajs, seconds)
 
-    def _recover(self, run: ObjectRun) -> None:
-        """``run``'s preparation died with the pool, and so did the other preparations in flight:
-        a new pool, and every one of them again (a second crash of ``run``'s is its error)."""
+    def _pool_died(self, run: ObjectRun, error: BaseException) -> None:
+        """``run``'s preparation died with its worker pool, and with it every other preparation in
+        flight: a new pool, always. Alone in the pool, the death was ``run``'s own: one more try,
+        then its error. Beside others, nobody is charged: each is tried again alone."""
         self.executor.recover()
+        others = []
         for fut, (other, unit) in list(self.inflight.items()):
             if unit is None:
                 self.inflight.pop(fut)
-                other.attempts -= 1
-                self._submit_prepare(other)
-        self._submit_prepare(run)
+                others.append(other)
+        if others:
+            for r in sorted([run, *others], key=lambda r: self.order.get(id(r), 0)):
+                r.attempts -= 1  # this try does not count
+                self.retry.append(r)
+                self.suspects.add(id(r))
+        elif run.attempts < 2:
+            self.retry.append(run)
+            self.suspects.add(id(run))
+        else:
+            self._error(run, None, error)
 
     def _error(self, run: ObjectRun, unit: Unit | None, error: BaseException) -> None:
         """A preparation or unit that raised: the run fails (keep_going), else the error is raised."""
