@@ -3,7 +3,9 @@ good grasps (seeded), measure their robustness (every perturbation of ``pbss eva
 once more at a seeded 2 mm / 2° pose offset (other draws than robustness's) and report how many
 pass and how robust those that pass are.
 
-    python benchmarks/bench_neighbourhood.py RUN_DIR [--max 100] [--seeds 101 202]
+    python benchmarks/bench_neighbourhood.py RUN_DIR [--max 100] [--seeds 101 202] [--discovered]
+
+``--discovered`` takes up to ``--max`` confirmed discovered grasps (their confirmation poses) instead.
 """
 
 from __future__ import annotations
@@ -28,12 +30,19 @@ def main() -> int:
     ap.add_argument("--max", type=int, default=100, help="good grasps tried (default 100)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[101, 202], help="offset draws (default 101 202)")
     ap.add_argument("--workers", type=int, default=2, help="threads (default 2)")
+    ap.add_argument("--discovered", action="store_true",
+                    help="confirmed discovered grasps (from their confirmation pose) instead of good ones")
     args = ap.parse_args()
     run = load_run(args.run_dir)
     cfg = run.config
     by_id = {c.id: c for c in run.candidates}
-    good = [by_id[r.candidate_id] for r in score_candidates(run.candidates, run.trajectories, cfg.metric)
-            if r.outcome is Outcome.GOOD]
+    if args.discovered:
+        by_id = {c.id: c for c in run.confirmations}
+        good = [by_id[r.candidate_id] for r in score_candidates(run.confirmations, run.confirmation_trajectories,
+                                                                cfg.metric) if r.outcome is Outcome.GOOD]
+    else:
+        good = [by_id[r.candidate_id] for r in score_candidates(run.candidates, run.trajectories, cfg.metric)
+                if r.outcome is Outcome.GOOD]
     pick = np.sort(np.random.default_rng(0).choice(len(good), min(args.max, len(good)), replace=False))
     good = [good[i] for i in pick]
     gripper = load_gripper(cfg.gripper)
@@ -49,7 +58,7 @@ def main() -> int:
                                                            .run(moved), cfg.metric)}
         ok = np.array([res[c.id].outcome.kept for c in good])
         failed = f"{held[~ok].mean():.3f}" if (~ok).any() else "-"
-        print(f"seed {seed}: {len(good)} good, {held.mean():.3f} robust; {int(ok.sum())} pass the neighbourhood test "
+        print(f"seed {seed}: {len(good)} {'confirmed discovered' if args.discovered else 'good'}, {held.mean():.3f} robust; {int(ok.sum())} pass the neighbourhood test "
               f"({ok.mean():.3f}), {held[ok].mean():.3f} of them robust, {failed} of those that fail")
     return 0
 

@@ -172,7 +172,8 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2, help="rollout threads (default 2)")
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), help=f"among {' '.join(VARIANTS)}")
     ap.add_argument("--after", nargs="*", default=None, metavar="KEY=VALUE",
-                    help="with --pipeline: the second column's config keys (default early_stop=true)")
+                    help="with --pipeline: the second column's config keys (default early_stop=true; "
+                         "--after alone: the default config)")
     ap.add_argument("--before", nargs="*", default=None, metavar="KEY=VALUE",
                     help="with --pipeline: the first column's config keys (default: none, the default config)")
     ap.add_argument("--pipeline", action="store_true",
@@ -185,7 +186,7 @@ def main() -> int:
         import json
 
         try:
-            after, before = ({k: json.loads(v) for k, v in (a.split("=", 1) for a in pairs)} if pairs else None
+            after, before = ({k: json.loads(v) for k, v in (a.split("=", 1) for a in pairs)} if pairs is not None else None
                              for pairs in (args.after, args.before))
         except ValueError:
             print("--after and --before take KEY=VALUE pairs with JSON values, e.g. early_stop=true", file=sys.stderr)
