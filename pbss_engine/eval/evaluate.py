@@ -186,7 +186,7 @@ def evaluate_run(
         nthread = workers or run.machine.workers or (os.cpu_count() or 1)
         rob = robustness(obj, gripper, good, physics=cfg.physics, decomposition=cfg.decomposition, trial=cfg.trial,
                          metric=cfg.metric, perturbations=perturbations, workers=nthread, cache_dir=cache_dir, seed=seed,
-                         reporter=reporter)
+                         reporter=reporter, engine=cfg.physics_backend)
     return ObjectEval(
         name=name or Path(run.object.path).stem,
         folder=str(f),

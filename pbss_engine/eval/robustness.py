@@ -22,11 +22,12 @@ from pbss_engine.gripper.registry import Gripper
 from pbss_engine.mesh.decompose import DecompositionConfig
 from pbss_engine.mesh.load import ObjectMesh
 from pbss_engine.metric import MetricConfig
+from pbss_engine.orchestration.executors import simulate
 from pbss_engine.orchestration.run_folder import score_candidates
 from pbss_engine.progress import Reporter, task
 from pbss_engine.sampling import Candidate
 from pbss_engine.transforms import Pose, axis_angle_quat
-from pbss_engine.trials.runner import Trajectory, TrialConfig, TrialRunner
+from pbss_engine.trials.runner import Trajectory, TrialConfig
 from pbss_engine.trials.scene import PhysicsConfig, prepare_scene
 
 
@@ -160,9 +161,11 @@ def robustness(
     cache_dir: Path | None = None,
     seed: int = 0,
     reporter: Reporter | None = None,
+    engine: str = "mujoco",
 ) -> RobustnessResult:
     """Re-run ``candidates`` under each perturbation; scenes are cached like a run's.
-    ``reporter`` is told the perturbations done."""
+    ``reporter`` is told the perturbations done; ``engine`` is the physics backend (a run's
+    ``physics_backend``: its grasps are re-tried on the engine that labelled them)."""
     import time
 
     t0 = time.perf_counter()
@@ -177,7 +180,7 @@ def robustness(
                 break
             progress.update(k, info=p.name)
             _perturbed_run(k, p, obj, gripper, candidates, physics=physics, decomposition=decomposition, trial=trial,
-                           metric=metric, workers=workers, cache_dir=cache_dir, seed=seed,
+                           metric=metric, workers=workers, cache_dir=cache_dir, seed=seed, engine=engine,
                            out=(held, kept_in_hand, scores))
             progress.update(k + 1, info=p.name)
     return RobustnessResult(tuple(c.id for c in candidates), tuple(p.name for p in perturbations), held, scores,
@@ -186,7 +189,7 @@ def robustness(
 
 def _perturbed_run(k: int, p: Perturbation, obj: ObjectMesh, gripper: Gripper, candidates: Sequence[Candidate], *,
                    physics: PhysicsConfig, decomposition: DecompositionConfig, trial: TrialConfig,
-                   metric: MetricConfig, workers: int, cache_dir: Path | None, seed: int,
+                   metric: MetricConfig, workers: int, cache_dir: Path | None, seed: int, engine: str,
                    out: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
     """Perturbation ``k`` of :func:`robustness`: its row of ``out`` (held, kept in hand, scores)."""
     held, kept_in_hand, scores = out
@@ -194,7 +197,7 @@ def _perturbed_run(k: int, p: Perturbation, obj: ObjectMesh, gripper: Gripper, c
                           cache_dir=cache_dir)
     rng = np.random.default_rng([seed, k])
     cands = [noisy_candidate(c, p, rng) for c in candidates]
-    trajs = TrialRunner(scene, perturbed_trial(trial, p), nthread=workers).run(cands)
+    trajs = simulate(scene.xml_path, cands, perturbed_trial(trial, p), workers=workers, physics=engine)
     results = {r.candidate_id: r for r in score_candidates(cands, trajs, metric)}
     in_hand_by_id: dict[str, bool] = {}
     for t in trajs:
