@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from pbss_engine.config import RunConfig, load_config
+from pbss_engine.errors import PbssError
 from pbss_engine.eval.evaluate import ObjectEval, evaluate_run, report_dict
 from pbss_engine.eval.report import write_report
 from pbss_engine.eval.similarity import parse_shape, shape_mesh
@@ -124,9 +125,14 @@ def main() -> int:
     # 1. CoACD (cached per mesh in the user cache; reported apart, as the paper does)
     coacd: dict[str, tuple[float, bool]] = {}
     t0 = time.perf_counter()
+    skipped: dict[str, str] = {}  # objects PBSS refuses (too large, unreadable, ...): reported, not fatal
     for name, cfg in jobs:
-        obj = prepare_object(cfg, gripper)
-        scene = prepare_scene(obj, gripper, physics=cfg.physics, decomposition=cfg.decomposition)
+        try:
+            obj = prepare_object(cfg, gripper)
+            scene = prepare_scene(obj, gripper, physics=cfg.physics, decomposition=cfg.decomposition)
+        except PbssError as e:
+            skipped[name] = str(e)
+            continue
         coacd[name] = (scene.decomposition_seconds, scene.decomposition_cached)
     t_coacd = time.perf_counter() - t0
 
@@ -135,9 +141,15 @@ def main() -> int:
     folders = {}
     cpu_s: dict[str, float] = {}  # process CPU time of each run, every thread: robust to a shared machine
     for name, cfg in jobs:
+        if name in skipped:
+            continue
         folder = work / "runs" / name.replace(":", "_")
         c0 = time.process_time()
-        run_pipeline(cfg, out=folder, force=True)
+        try:
+            run_pipeline(cfg, out=folder, force=True)
+        except PbssError as e:  # e.g. no candidate the gripper can take
+            skipped[name] = str(e)
+            continue
         cpu_s[name] = time.process_time() - c0
         folders[name] = folder
     t_runs = time.perf_counter() - t0
@@ -145,8 +157,9 @@ def main() -> int:
     # 3. evaluation
     t0 = time.perf_counter()
     egad: list[ObjectEval] = [evaluate_run(folders[o], robust_max=args.robust_max, workers=workers, name=o)
-                              for o in [*args.objects, *ycb]]
-    shapes: list[ObjectEval] = [evaluate_run(folders[s], reference=s, robust=False, name=s) for s in args.shapes]
+                              for o in [*args.objects, *ycb] if o in folders]
+    shapes: list[ObjectEval] = [evaluate_run(folders[s], reference=s, robust=False, name=s)
+                                for s in args.shapes if s in folders]
     write_report(work / "report_egad", egad)
     if shapes:
         write_report(work / "report_analytic", shapes)
@@ -163,6 +176,8 @@ def main() -> int:
     load_end = os.getloadavg()
     print(f"load average (1/5/15 min) at start {' '.join(f'{x:.2f}' for x in load_start)}, at end "
           f"{' '.join(f'{x:.2f}' for x in load_end)}: above {cores} the cores were shared and wall times inflate")
+    for name, why in skipped.items():
+        print(f"skipped {name}: {why}")
     print()
     print("Table 1 (measured here): time from sampling start to the end of validation per valid grasp")
     hdr = (f"{'object':22s} {'cand.':>6s} {'valid':>6s} {'sampling':>9s} {'scene':>7s} {'simul.':>8s} "

@@ -386,3 +386,13 @@ def test_in_hand_is_a_physical_criterion() -> None:
     assert not in_hand(traj(-0.006, 0.0))
     assert not in_hand(traj(0.0, 6.0))
     assert not in_hand(traj(0.0, 0.0, fell=True))
+
+
+def test_a_report_of_no_object_is_written_without_plots_failing(tmp_path: Path) -> None:
+    """A benchmark whose every object was refused still writes its (empty) report: no box plot of nothing."""
+    pytest.importorskip("matplotlib")
+    from pbss_engine.eval.report import write_report
+
+    data = write_report(tmp_path / "report", [])
+    assert (tmp_path / "report" / "report.md").is_file() and json.loads((tmp_path / "report" / "report.json").read_text()) == data
+    assert not list((tmp_path / "report").glob("*.png"))

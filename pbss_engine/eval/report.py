@@ -187,6 +187,6 @@ def write_report(out: Path, evals: Sequence[ObjectEval], *, similarity: Similari
             gs = GraspSet(object=e.reference.split()[-1], scale=1.0, gripper=e.gripper, generator=f"pbss {__version__} analytic",
                           grasps=list(e.references))
             write_grasps_xml(out / f"references_{e.name}.xml", gs)
-    images = write_plots(out, evals, data) if plots else []
+    images = write_plots(out, evals, data) if plots and evals else []  # no object, no plot
     atomic_write_bytes(out / "report.md", write_markdown(evals, data, images).encode())
     return data
