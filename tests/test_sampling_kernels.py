@@ -32,6 +32,7 @@ from pbss_engine.sampling.inner_kernels import (
 from pbss_engine.sampling.jit import KERNELS, f32, grow, hand_axis_row, hand_coordinate, lateral_bin
 from pbss_engine.sampling.outer import _Bins, outer_slabs
 from pbss_engine.sampling.outer_kernels import (
+    LANES,
     ChosenHands,
     ContactPoints,
     ContactRule,
@@ -39,6 +40,7 @@ from pbss_engine.sampling.outer_kernels import (
     PickRule,
     Slabs,
     Windows,
+    bin_max_into,
     free_depths,
     hand_bin_maxima,
     hand_pad_points,
@@ -95,7 +97,7 @@ def test_every_kernel_has_a_reference_test() -> None:
     """A new kernel needs its test here: the list below names what this file covers."""
     covered = {
         "hand_coordinate", "hand_axis_row", "lateral_bin", "grow", "nearest_per_voxel", "normal_moments",
-        "slab_bin_maxima", "hand_bin_maxima", "free_depths", "pick_bins", "slab_pad_points",
+        "bin_max_into", "slab_bin_maxima", "hand_bin_maxima", "free_depths", "pick_bins", "slab_pad_points",
         "hand_pad_points", "pad_contacts", "window_max", "_inner_kept", "inner_crop_points",
         "inner_has_gap", "inner_gate", "near_pairs_drop",
     }
@@ -183,6 +185,24 @@ def _maxima(groups: int, cell_f: tuple[np.ndarray, ...], cell_q: tuple[np.ndarra
     zq = np.full((groups, NB), -np.inf, np.float32)
     np.maximum.at(zq, (cell_q[0], cell_q[1]), cell_q[2])
     return zf, np.maximum(zf, zq)
+
+
+@pytest.mark.parametrize("m", [0, 1, LANES - 1, LANES, 4 * LANES + 3, 500])
+def test_bin_max_into_equals_maximum_at(m: int) -> None:
+    """The interleaved scatter-maximum equals np.maximum.at on the first m points, whatever m's
+    remainder by LANES, runs of one bin included, and keeps what the row already held."""
+    rng = np.random.default_rng(40 + m)
+    bins = rng.integers(0, NB, 510)
+    bins[10:40] = 7  # a run of points in one bin
+    zs = rng.normal(size=510).astype(np.float32) * 0.03
+    zs[50:60] = -np.inf  # cropped points come in as −inf
+    row = rng.normal(size=NB).astype(np.float32) * 0.03
+    row[rng.random(NB) < 0.5] = -np.inf
+    want = row.copy()
+    np.maximum.at(want, bins[:m], zs[:m])
+    acc = np.full((LANES, NB), 5.0, np.float32)  # scratch: whatever it held is overwritten
+    bin_max_into(acc, bins, zs, m, row)
+    np.testing.assert_array_equal(row, want)
 
 
 def test_slab_bin_maxima_equals_numpy() -> None:

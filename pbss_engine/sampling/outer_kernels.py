@@ -84,6 +84,33 @@ class ContactRule(NamedTuple):
     cos_cone: float  # most contact normals within this cosine of ±Y
 
 
+LANES = 4  # interleaved tables of :func:`bin_max_into`
+
+
+@kernel
+def bin_max_into(acc, bins, zs, m, row):
+    """row[b] = max(row[b], zs[i] for i < m with bins[i] = b): a scatter-maximum. Consecutive points
+    often share a bin, so LANES tables in acc ((LANES, bins) float32, scratch) take every LANES-th
+    point and are reduced afterwards: no chain of read-after-write through one entry. A maximum
+    does not depend on the order, so the result is that of one table."""
+    nb = row.shape[0]
+    for lane in range(LANES):
+        for b in range(nb):
+            acc[lane, b] = -np.inf
+    m4 = m - m % LANES
+    for i in range(0, m4, LANES):
+        for lane in range(LANES):
+            b = bins[i + lane]
+            acc[lane, b] = max(acc[lane, b], zs[i + lane])
+    for i in range(m4, m):
+        acc[0, bins[i]] = max(acc[0, bins[i]], zs[i])
+    for b in range(nb):
+        v = row[b]
+        for lane in range(LANES):
+            v = max(v, acc[lane, b])
+        row[b] = v
+
+
 @kernel
 def slab_bin_maxima(slabs, crop, grid):
     """Per (group, bin) the highest hand z [m] of the finger-slab points (zf) and of the points that
@@ -98,33 +125,30 @@ def slab_bin_maxima(slabs, crop, grid):
     top = np.float32(nb - 1)
     zf = np.full((k * s, nb), -np.inf, np.float32)
     zq = np.full((k * s, nb), -np.inf, np.float32)
-    fb, fe = np.empty(n, np.float32), np.empty(n, np.float32)  # one sample's finger-slab points
-    qb, qe = np.empty(n, np.float32), np.empty(n, np.float32)  # ... and its palm-only points
+    acc = np.empty((LANES, nb), np.float32)
+    fb, fe = np.empty(n + 1, np.float32), np.empty(n + 1, np.float32)  # one sample's finger-slab points
+    qb, qe = np.empty(n + 1, np.float32), np.empty(n + 1, np.float32)  # ... and its palm-only points
     zs, bins = np.empty(n, np.float32), np.empty(n, np.int64)  # one orientation's z and bins of them
+    ninf = np.float32(-np.inf)
     for si in range(s):
         nf = nq = 0
-        for p in range(n):
-            a = abs(loc[si, 0, p])
-            if a <= half_x:
-                fb[nf], fe[nf] = loc[si, 1, p], loc[si, 2, p]
-                nf += 1
-            elif a <= palm_hx:
-                qb[nq], qe[nq] = loc[si, 1, p], loc[si, 2, p]
-                nq += 1
-        for o in range(k):  # one group's row at a time: rotate (a loop that vectorises), then reduce
+        for p in range(n):  # without branches: every point written to both, kept by the counts
+            a, b, e = abs(loc[si, 0, p]), loc[si, 1, p], loc[si, 2, p]
+            fb[nf], fe[nf], qb[nq], qe[nq] = b, e, b, e
+            fin = a <= half_x
+            nf += fin
+            nq += (not fin) and a <= palm_hx
+        for o in range(k):  # one group's row at a time: rotate (loops that vectorise), then reduce
             cy, cz, dy, dz = rot[o, 0, 0], rot[o, 0, 1], rot[o, 1, 0], rot[o, 1, 1]
-            row_f, row_q = zf[o * s + si], zq[o * s + si]
             for i in range(nf):
                 zs[i] = dy * fb[i] + dz * fe[i]
                 bins[i] = lateral_bin(cy * fb[i] + cz * fe[i], y0, inv_bin, top)
-            for i in range(nf):
-                row_f[bins[i]] = max(row_f[bins[i]], zs[i])
-            for i in range(nq):
-                zs[i] = dy * qb[i] + dz * qe[i]
+            bin_max_into(acc, bins, zs, nf, zf[o * s + si])
+            for i in range(nq):  # a palm-only point below z_palm counts as −inf: no branch
+                z = dy * qb[i] + dz * qe[i]
+                zs[i] = z if z >= z_palm else ninf
                 bins[i] = lateral_bin(cy * qb[i] + cz * qe[i], y0, inv_bin, top)
-            for i in range(nq):
-                if zs[i] >= z_palm:
-                    row_q[bins[i]] = max(row_q[bins[i]], zs[i])
+            bin_max_into(acc, bins, zs, nq, zq[o * s + si])
     return zf, np.maximum(zf, zq)
 
 
@@ -139,20 +163,22 @@ def hand_bin_maxima(hands, crop, grid):
     top = np.float32(nb - 1)
     zf = np.full((groups, nb), -np.inf, np.float32)
     zq = np.full((groups, nb), -np.inf, np.float32)
+    acc = np.empty((LANES, nb), np.float32)
     xs, ys, zs = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
+    bins = np.empty(n, np.int64)
+    fz, qz = np.empty(n, np.float32), np.empty(n, np.float32)  # z of the finger / palm-only points, else −inf
+    ninf = np.float32(-np.inf)
     for g in range(groups):
         for axis, row in ((0, xs), (1, ys), (2, zs)):  # every point transformed: loops that vectorise
             hand_axis_row(w, g, axis, q, row)
-        row_f, row_q = zf[g], zq[g]
-        for p in range(n):
+        for p in range(n):  # the crops as selects, no branch: this loop vectorises too
+            bins[p] = lateral_bin(ys[p], y0, inv_bin, top)
             a, z = abs(xs[p]), zs[p]
-            if a <= half_x:
-                if z >= z_fin:
-                    bi = lateral_bin(ys[p], y0, inv_bin, top)
-                    row_f[bi] = max(row_f[bi], z)
-            elif a <= palm_hx and z >= z_palm:
-                bi = lateral_bin(ys[p], y0, inv_bin, top)
-                row_q[bi] = max(row_q[bi], z)
+            fin = a <= half_x
+            fz[p] = z if (fin and z >= z_fin) else ninf
+            qz[p] = z if ((not fin) and a <= palm_hx and z >= z_palm) else ninf
+        bin_max_into(acc, bins, fz, n, zf[g])
+        bin_max_into(acc, bins, qz, n, zq[g])
     return zf, np.maximum(zf, zq)
 
 
