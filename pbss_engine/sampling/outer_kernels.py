@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pbss_engine.sampling.config import F32, I64, Bools
-from pbss_engine.sampling.jit import grow, hand_axis_row, kernel, lateral_bin
+from pbss_engine.sampling.jit import grow, hand_axis_row, hand_coordinate, kernel, lateral_bin
 
 
 class Slabs(NamedTuple):
@@ -280,21 +280,24 @@ def slab_pad_points(slabs, crop, pads, grid):
     y0, inv_bin, nb = grid.y0, grid.inv_bin, grid.n_bins
     s, n, k = loc.shape[0], loc.shape[2], rot.shape[0]
     top = np.float32(nb - 1)
-    slab = np.empty((s, n), np.int64)  # per sample, its finger-slab points and their (b, e)
-    sb, se = np.empty((s, n), np.float32), np.empty((s, n), np.float32)
+    slab = np.empty((s, n + 1), np.int64)  # per sample, its finger-slab points and their (b, e)
+    sb, se = np.empty((s, n + 1), np.float32), np.empty((s, n + 1), np.float32)
     cnt = np.zeros(s, np.int64)
     for si in range(s):
-        for p in range(n):
-            if abs(loc[si, 0, p]) <= half_x:
-                slab[si, cnt[si]] = p
-                sb[si, cnt[si]], se[si, cnt[si]] = loc[si, 1, p], loc[si, 2, p]
-                cnt[si] += 1
+        c = 0
+        for p in range(n):  # without branches: every point written, kept by the count
+            slab[si, c] = p
+            sb[si, c], se[si, c] = loc[si, 1, p], loc[si, 2, p]
+            c += abs(loc[si, 0, p]) <= half_x
+        cnt[si] = c
     cap = 0
     for g in range(k * s):
         if sel[g] >= 0:
             cap += cnt[g % s]
     bj, by = np.empty(cap, np.int64), np.empty(cap, np.float32)
     bz, bp = np.empty(cap, np.float32), np.empty(cap, np.int64)
+    inside = np.empty(n, np.bool_)
+    cand = np.empty(n + 1, np.int64)
     m = 0
     for o in range(k):
         cy, cz, dy, dz = rot[o, 0, 0], rot[o, 0, 1], rot[o, 1, 0], rot[o, 1, 1]
@@ -305,15 +308,20 @@ def slab_pad_points(slabs, crop, pads, grid):
                 continue
             c, d = c32[r], d32[r]
             pick_g = pick[g]
-            for i in range(cnt[si]):
-                b, e = sb[si, i], se[si, i]
-                z = dy * b + dz * e
-                if not (z + d >= tip and z <= z_top):  # the cheap tests first
-                    continue
+            b_, e_, nc = sb[si], se[si], 0
+            for i in range(cnt[si]):  # the z tests of every point, a loop that vectorises
+                z = dy * b_[i] + dz * e_[i]
+                inside[i] = (z + d >= tip) & (z <= z_top)
+            for i in range(cnt[si]):  # those inside, compacted without branches
+                cand[nc] = i
+                nc += inside[i]
+            for t in range(nc):  # the bins and the pads' faces only for them
+                i = cand[t]
+                b, e = b_[i], e_[i]
                 y = cy * b + cz * e
                 yr = y - c
                 if pick_g[lateral_bin(y, y0, inv_bin, top)] and abs(yr) < half:
-                    bj[m], by[m], bz[m], bp[m] = r, yr, z, slab[si, i]
+                    bj[m], by[m], bz[m], bp[m] = r, yr, dy * b + dz * e, slab[si, i]
                     m += 1
     return bj[:m], by[:m], bz[:m], bp[:m]
 
@@ -332,7 +340,9 @@ def hand_pad_points(hands, crop, pads, grid):
     cap = 16 * max(n, 1)
     bj, by = np.empty(cap, np.int64), np.empty(cap, np.float32)
     bz, bp = np.empty(cap, np.float32), np.empty(cap, np.int64)
-    xs, ys, zs = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
+    xs, zs = np.empty(n, np.float32), np.empty(n, np.float32)
+    inside = np.empty(n, np.bool_)
+    cand = np.empty(n + 1, np.int64)
     m = 0
     for g in range(groups):
         r = sel[g]
@@ -340,17 +350,22 @@ def hand_pad_points(hands, crop, pads, grid):
             continue
         if m + n > bj.shape[0]:
             bj, by, bz, bp = grow(bj), grow(by), grow(bz), grow(bp)
-        for axis, row in ((0, xs), (1, ys), (2, zs)):
-            hand_axis_row(w, g, axis, q, row)
+        hand_axis_row(w, g, 0, q, xs)  # x and z of every point: loops that vectorise
+        hand_axis_row(w, g, 2, q, zs)
         c, d, pick_g = c32[r], d32[r], pick[g]
-        for p in range(n):
+        for p in range(n):  # the x and z tests, vectorised too
             z = zs[p]
-            if not (abs(xs[p]) <= half_x and z >= z_fin and z + d >= tip and z <= z_top):  # the cheap tests first
-                continue
-            y = ys[p]
+            inside[p] = (abs(xs[p]) <= half_x) & (z >= z_fin) & (z + d >= tip) & (z <= z_top)
+        nc = 0
+        for p in range(n):  # those inside, compacted without branches
+            cand[nc] = p
+            nc += inside[p]
+        for t in range(nc):  # y, its bin and the pads' faces only for them
+            p = cand[t]
+            y = hand_coordinate(w, g, 1, q, p)
             yr = y - c
             if pick_g[lateral_bin(y, y0, inv_bin, top)] and abs(yr) < half:
-                bj[m], by[m], bz[m], bp[m] = r, yr, z, p
+                bj[m], by[m], bz[m], bp[m] = r, yr, zs[p], p
                 m += 1
     return bj[:m], by[:m], bz[:m], bp[:m]
 
