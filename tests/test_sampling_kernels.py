@@ -428,10 +428,15 @@ def pad_contacts_reference(pts: ContactPoints, normals: np.ndarray, closing: np.
     return lo, hi, good, axis, zmean
 
 
-def test_pad_contacts_equals_a_row_by_row_reference() -> None:
+@pytest.mark.parametrize("runs", ["sorted", "shuffled"])
+def test_pad_contacts_equals_a_row_by_row_reference(runs: str) -> None:
+    """Sorted by row as the pad-point kernels give them, or shuffled (a row's points in many runs:
+    its sums must still be taken in the points' order)."""
     rng = np.random.default_rng(10)
     n, m = 40, 3000
     row = np.sort(rng.integers(1, n, m))  # row 0 holds no point
+    if runs == "shuffled":
+        row = rng.permutation(row)
     y = np.round(rng.uniform(-0.03, 0.03, m), 3)  # on a mm grid: ties at the extremes
     z = rng.uniform(-0.03, 0.07, m)
     normals = rng.normal(size=(500, 3)).astype(np.float32)

@@ -382,22 +382,30 @@ def pad_contacts(points, normals, closing, counted, rule):  # noqa: PLR0912, PLR
     (rows, 3) float64 each row's hand Y in the object frame; counted: (rows,) bool.
     Returns lo, hi (rows,) [m], good (rows,), axis (rows, 3) the antipodal axis (mean contact
     normal on +Y minus that on −Y, object frame, not normalised) and the contacts' mean z [m]."""
-    j, pt = points.row, points.point
-    yy, zz = np.empty(j.shape[0]), np.empty(j.shape[0])
-    for i in range(j.shape[0]):
-        yy[i] = np.float64(points.y[i])
-        zz[i] = np.float64(points.z[i]) + points.depth[j[i]]
+    j, pt, y32, z32, dep = points.row, points.point, points.y, points.z, points.depth
     tip, palm, min_points, tol = rule.tip, rule.palm, rule.min_points, rule.tol
     cos_a, cos_c = rule.cos_antipodal, rule.cos_cone
-    n = counted.shape[0]
+    n, m = counted.shape[0], j.shape[0]
+    # the points come in runs of one row (sorted by row, as the pad-point kernels give them): each
+    # run's sums and extremes are held in registers, loaded before it and stored after it, so every
+    # row's values see the same operations in the same order as point by point, in any input order
+    ends = np.empty(m + 1, np.int64)  # ends[i]: past the last point of the run starting at i
     lo, hi = np.full(n, np.inf), np.full(n, -np.inf)
     num = np.zeros(n, np.int64)
-    for i in range(j.shape[0]):
-        if zz[i] >= tip and zz[i] <= palm:
-            r = j[i]
-            lo[r] = min(lo[r], yy[i])
-            hi[r] = max(hi[r], yy[i])
-            num[r] += 1
+    i = 0
+    while i < m:
+        r, t = j[i], i
+        lo_r, hi_r, num_r, d = lo[r], hi[r], num[r], dep[r]
+        while t < m and j[t] == r:
+            z = np.float64(z32[t]) + d
+            if z >= tip and z <= palm:
+                y = np.float64(y32[t])
+                lo_r = min(lo_r, y)
+                hi_r = max(hi_r, y)
+                num_r += 1
+            t += 1
+        lo[r], hi[r], num[r] = lo_r, hi_r, num_r
+        ends[i], i = t, t
     good = np.empty(n, np.bool_)
     for r in range(n):
         good[r] = (counted[r] or num[r] >= min_points) and np.isfinite(lo[r])
@@ -405,26 +413,41 @@ def pad_contacts(points, normals, closing, counted, rule):  # noqa: PLR0912, PLR
     # row the first contacts, those facing the pad, the sum of their normals and of the contacts' z
     cnt, nfac = np.zeros((2, n), np.int64), np.zeros((2, n), np.int64)
     mean, zs = np.zeros((2, n, 3)), np.zeros((2, n))
-    for i in range(j.shape[0]):
-        z = zz[i]
-        if not (z >= tip and z <= palm):
-            continue
-        r, y = j[i], yy[i]
-        at_hi, at_lo = abs(y - hi[r]) <= tol, abs(y - lo[r]) <= tol
-        if not (at_hi or at_lo):
-            continue
-        k = pt[i]
-        n0, n1, n2 = np.float64(normals[k, 0]), np.float64(normals[k, 1]), np.float64(normals[k, 2])
-        dot = n0 * closing[r, 0] + n1 * closing[r, 1] + n2 * closing[r, 2]
-        for sd in range(2):
-            if at_hi if sd == 0 else at_lo:
-                cnt[sd, r] += 1
-                zs[sd, r] += z
-                if (dot if sd == 0 else -dot) >= cos_c:
-                    nfac[sd, r] += 1
-                    mean[sd, r, 0] += n0
-                    mean[sd, r, 1] += n1
-                    mean[sd, r, 2] += n2
+    first = np.empty(m + 1, np.int64)
+    i = 0
+    while i < m:
+        r, e = j[i], ends[i]
+        d, lo_r, hi_r = dep[r], lo[r], hi[r]
+        x0, x1, x2 = closing[r, 0], closing[r, 1], closing[r, 2]
+        c_hi, c_lo, f_hi, f_lo, z_hi, z_lo = cnt[0, r], cnt[1, r], nfac[0, r], nfac[1, r], zs[0, r], zs[1, r]
+        h0, h1, h2, l0, l1, l2 = mean[0, r, 0], mean[0, r, 1], mean[0, r, 2], mean[1, r, 0], mean[1, r, 1], mean[1, r, 2]
+        nc = 0
+        for t in range(i, e):  # the first contacts of either side, compacted without branches
+            z = np.float64(z32[t]) + d
+            y = np.float64(y32[t])
+            first[nc] = t
+            nc += (z >= tip) & (z <= palm) & ((abs(y - hi_r) <= tol) | (abs(y - lo_r) <= tol))
+        for u in range(nc):  # adding 0.0 leaves a sum as it is (none of them is −0.0): no branches
+            t = first[u]
+            z = np.float64(z32[t]) + d
+            y = np.float64(y32[t])
+            at_hi, at_lo = abs(y - hi_r) <= tol, abs(y - lo_r) <= tol
+            k = pt[t]
+            n0, n1, n2 = np.float64(normals[k, 0]), np.float64(normals[k, 1]), np.float64(normals[k, 2])
+            dot = n0 * x0 + n1 * x1 + n2 * x2
+            fh, fl = at_hi & (dot >= cos_c), at_lo & (-dot >= cos_c)
+            c_hi += at_hi
+            c_lo += at_lo
+            z_hi += z if at_hi else 0.0
+            z_lo += z if at_lo else 0.0
+            f_hi += fh
+            f_lo += fl
+            h0, h1, h2 = h0 + (n0 if fh else 0.0), h1 + (n1 if fh else 0.0), h2 + (n2 if fh else 0.0)
+            l0, l1, l2 = l0 + (n0 if fl else 0.0), l1 + (n1 if fl else 0.0), l2 + (n2 if fl else 0.0)
+        cnt[0, r], cnt[1, r], nfac[0, r], nfac[1, r], zs[0, r], zs[1, r] = c_hi, c_lo, f_hi, f_lo, z_hi, z_lo
+        mean[0, r, 0], mean[0, r, 1], mean[0, r, 2] = h0, h1, h2
+        mean[1, r, 0], mean[1, r, 1], mean[1, r, 2] = l0, l1, l2
+        i = e
     axis = np.zeros((n, 3))
     zsum, zcnt = np.zeros(n), np.zeros(n)
     for sd in range(2):
