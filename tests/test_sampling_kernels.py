@@ -83,10 +83,15 @@ def random_hands(rng: np.random.Generator, g: int = 40, n: int = 500) -> Hands:
     return Hands(w.astype(np.float32), q)
 
 
-def random_slabs(rng: np.random.Generator, s: int = 12, n: int = 400, k: int = 8) -> Slabs:
-    loc = (rng.normal(size=(s, 3, n)) * 0.03).astype(np.float32)
-    loc[0, :, :5] = 0.0  # points exactly at the sample
-    return outer_slabs(loc, rotations("outer", k))
+def random_slabs(rng: np.random.Generator, s: int = 12, n: int = 400, k: int = 8) -> tuple[Slabs, np.ndarray]:
+    """Slabs with random sample transforms and cloud, and the cloud in each sample's basis as
+    sgemm computes it, (s, 3, n) float32 (what the numpy sampler stored)."""
+    bases = random_hands(rng, g=s, n=n)
+    bases.q[:3, :5] = 0.0  # points exactly at the sample of sample 0 (no translation there)
+    bases.w[0, :, 3] = 0.0
+    loc = sgemm(bases.w, bases.q)
+    assert not loc[0, :, :5].any()
+    return outer_slabs(bases, rotations("outer", k)), loc
 
 
 def all_kernels() -> set[str]:
@@ -207,16 +212,16 @@ def test_bin_max_into_equals_maximum_at(m: int) -> None:
 
 def test_slab_bin_maxima_equals_numpy() -> None:
     rng = np.random.default_rng(4)
-    sl = random_slabs(rng)
-    s, k = sl.loc.shape[0], sl.rot_yz.shape[0]
+    sl, loc = random_slabs(rng)
+    s, k = loc.shape[0], sl.rot_yz.shape[0]
     crop = Crop(*f32(0.01, 0.03, -1.0, -0.005))
     fin: list[list[np.ndarray]] = [[], [], []]
     pal: list[list[np.ndarray]] = [[], [], []]
     for o in range(k):
         r = sl.rot_yz[o]
-        y = r[0, 0] * sl.loc[:, 1] + r[0, 1] * sl.loc[:, 2]  # float32, as the numpy sampler
-        z = r[1, 0] * sl.loc[:, 1] + r[1, 1] * sl.loc[:, 2]
-        ax = np.abs(sl.loc[:, 0])
+        y = r[0, 0] * loc[:, 1] + r[0, 1] * loc[:, 2]  # float32, as the numpy sampler
+        z = r[1, 0] * loc[:, 1] + r[1, 1] * loc[:, 2]
+        ax = np.abs(loc[:, 0])
         for cells, m in ((fin, ax <= crop.half_x), (pal, (ax > crop.half_x) & (ax <= crop.palm_half_x)
                                                     & (z >= crop.z_palm))):
             si, p = np.nonzero(m)
@@ -357,8 +362,8 @@ def _assert_points(got: tuple[np.ndarray, ...], want: list[list[np.ndarray]]) ->
 
 def test_slab_pad_points_equals_numpy() -> None:
     rng = np.random.default_rng(8)
-    sl = random_slabs(rng)
-    s, k = sl.loc.shape[0], sl.rot_yz.shape[0]
+    sl, loc = random_slabs(rng)
+    s, k = loc.shape[0], sl.rot_yz.shape[0]
     crop = Crop(*f32(0.012, 0.03, -1.0, -0.005))
     pads = _pads(rng, k * s)
     want: list[list[np.ndarray]] = [[], [], [], []]
@@ -368,8 +373,8 @@ def test_slab_pad_points_equals_numpy() -> None:
             g = o * s + si
             if pads.row_of_group[g] < 0:
                 continue
-            p = np.flatnonzero(np.abs(sl.loc[si, 0]) <= crop.half_x)
-            b, e = sl.loc[si, 1, p], sl.loc[si, 2, p]
+            p = np.flatnonzero(np.abs(loc[si, 0]) <= crop.half_x)
+            b, e = loc[si, 1, p], loc[si, 2, p]
             y, z = r[0, 0] * b + r[0, 1] * e, r[1, 0] * b + r[1, 1] * e
             m, yr = _pad_filter(pads, g, y, z)
             for c, v in zip(want, (np.full(m.sum(), pads.row_of_group[g]), yr[m], z[m], p[m]), strict=True):
@@ -545,17 +550,23 @@ def test_inner_open_equals_first_gaps() -> None:
 
 
 def test_inner_gate_equals_numpy() -> None:
+    """The gate transforms the cloud into each sample's basis itself (as sgemm): the same answer as
+    numpy's masks on the transformed cloud, and the limits e_lo (excluded) and e_hi (included)."""
     rng = np.random.default_rng(16)
-    loc = (rng.normal(size=(60, 3, 300)) * 0.03).astype(np.float32)
-    loc[0] = 0.0  # every point at the sample: e = 0, never in (e_lo, e_hi]
     r2, e_lo, e_hi = f32(4e-4, 0.02, 0.09)
-    loc[1, :, 0] = (0.0, 0.0, e_hi)  # on the limits: e ≤ e_hi counts, e > e_lo strictly
-    loc[2, :, 0] = (0.0, 0.0, e_lo)
-    loc[1:3, :, 1:] = 0.0
+    bases = random_hands(rng, g=60, n=300)
+    bases.w[0] = 0.0  # every point at the sample: e = 0, never in (e_lo, e_hi]
+    loc = sgemm(bases.w, bases.q)
     a, b, e = loc[:, 0], loc[:, 1], loc[:, 2]
     want = ((e > e_lo) & (e <= e_hi) & (a * a + b * b <= r2)).any(axis=1)
-    np.testing.assert_array_equal(inner_gate(loc, r2, e_lo, e_hi), want)
-    assert want[1] and not want[2] and not want[0] and 0 < want.sum() < len(want)
+    np.testing.assert_array_equal(inner_gate(bases, r2, e_lo, e_hi), want)
+    assert not want[0] and 0 < want.sum() < len(want)
+    # one point on each limit, the basis the identity: e ≤ e_hi counts, e > e_lo strictly
+    eye = np.broadcast_to(np.eye(3, 4, dtype=np.float32), (2, 3, 4)).copy()
+    for e_pt, inside in ((e_hi, True), (e_lo, False)):
+        q = np.array([[0.0], [0.0], [e_pt], [1.0]], np.float32)
+        assert sgemm(eye, q)[0, 2, 0] == e_pt
+        np.testing.assert_array_equal(inner_gate(Hands(eye, q), r2, e_lo, e_hi), [inside, inside])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbss_engine.sampling.config import F32, F64, I64, Bools, SamplerConfig
-from pbss_engine.sampling.hand import BIN, ModeGeometry, hands
+from pbss_engine.sampling.hand import BIN, Hands, ModeGeometry, hands
 from pbss_engine.sampling.inner_kernels import (
     GapRule,
     InnerCrop,
@@ -322,19 +322,20 @@ def search_inner(
     )
 
 
-def samples_with_inner_room(loc: F32, geo: ModeGeometry) -> Bools:
-    """Per sample (loc: (s, 3, n) the cloud in each sample's basis): can an inner grasp exist at all?
+def samples_with_inner_room(bases: Hands, geo: ModeGeometry) -> Bools:
+    """Per sample (bases: the transforms into each sample's basis and the cloud, w · q the cloud in
+    it): can an inner grasp exist at all?
 
     Exact necessary condition, so skipping the others changes no result. For every inner
     orientation the hand's y is the normal, and the walls are points within the finger slab and pad
     band, i.e. within the cylinder a² + b² ≤ R² about the normal. The sample itself is such a point
     on the near side (y = 0), so the far wall needs 2·(closed half-width) < e ≤ last placement + stroke.
     """
-    s = loc.shape[0]
+    s = bases.w.shape[0]
     if not geo.pad_band[0] <= 0.0 <= geo.pad_band[1]:
         return np.ones(s, bool)  # the sample is not a wall point: no cheap bound, search them all
     zmax = max(abs(geo.pad_band[0]), abs(geo.pad_band[1])) + 1e-4
     r2 = (geo.half_x + X_SEARCH) ** 2 + zmax**2
     e_lo = 2.0 * geo.finger_bands[0][1] - 1e-4
     e_hi = float(geo.placements.max()) + geo.max_width + 1e-4
-    return cast(Bools, inner_gate(loc, *f32(r2, e_lo, e_hi)))
+    return cast(Bools, inner_gate(bases, *f32(r2, e_lo, e_hi)))

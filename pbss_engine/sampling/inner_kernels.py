@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pbss_engine.sampling.jit import grow, hand_coordinate, kernel
+from pbss_engine.sampling.jit import grow, hand_axis_row, hand_coordinate, kernel
 
 
 class InnerCrop(NamedTuple):
@@ -111,17 +111,21 @@ def inner_has_gap(hands, crop, gap):
 
 
 @kernel
-def inner_gate(loc, r2, e_lo, e_hi):
-    """Per sample, is any point of the cloud in its basis (loc: (s, 3, n) float32 (curvature,
-    tangent, normal) coordinates [m]) at normal coordinate e_lo < e ≤ e_hi and within the cylinder
-    a² + b² ≤ r2 [m²] about the normal? Returns (s,) bool."""
-    s, n = loc.shape[0], loc.shape[2]
+def inner_gate(bases, r2, e_lo, e_hi):
+    """Per sample, is any point of the cloud in its basis ((curvature, tangent, normal) coordinates
+    [m], bases.w[sample] · bases.q as sgemm computes it, :func:`~pbss_engine.sampling.jit.hand_coordinate`)
+    at normal coordinate e_lo < e ≤ e_hi and within the cylinder a² + b² ≤ r2 [m²] about the
+    normal? bases: :class:`~pbss_engine.sampling.hand.Hands` (w: (s, 3, 4), q: (4, n)). Returns (s,) bool."""
+    w, q = bases.w, bases.q
+    s, n = w.shape[0], q.shape[1]
     out = np.zeros(s, np.bool_)
+    es = np.empty(n, np.float32)
     for si in range(s):
+        hand_axis_row(w, si, 2, q, es)  # the normal coordinate of every point, a loop that vectorises
         for p in range(n):
-            e = loc[si, 2, p]
+            e = es[p]
             if e > e_lo and e <= e_hi:
-                a, b = loc[si, 0, p], loc[si, 1, p]
+                a, b = hand_coordinate(w, si, 0, q, p), hand_coordinate(w, si, 1, q, p)
                 if a * a + b * b <= r2:
                     out[si] = True
                     break

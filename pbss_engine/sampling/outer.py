@@ -38,16 +38,16 @@ from pbss_engine.sampling.outer_kernels import (
 from pbss_engine.sampling.records import Found
 
 
-def outer_slabs(loc: F32, rot: F64) -> Slabs:
-    """Points of every (sample, rotation about the curvature axis) group; loc: (s, 3, n) the cloud in
-    each sample's basis. The curvature coordinate is the hand's x for every rotation, so the crop to
-    the finger slab and the palm is one test per sample and point; only (y, z) are rotated, per
-    orientation, inside the kernels (:func:`slab_bin_maxima`, :func:`slab_pad_points`). The finger
-    points are not cropped in z: those below the deepest fingertips change no bin maximum that
-    matters and meet no pad."""
+def outer_slabs(bases: Hands, rot: F64) -> Slabs:
+    """Points of every (sample, rotation about the curvature axis) group; bases: per sample the
+    transform into its (curvature, tangent, normal) basis and the cloud (w: (s, 3, 4), q: (4, n)).
+    The curvature coordinate is the hand's x for every rotation, so the crop to the finger slab and
+    the palm is one test per sample and point; only (y, z) are rotated, per orientation, inside the
+    kernels (:func:`slab_bin_maxima`, :func:`slab_pad_points`). The finger points are not cropped
+    in z: those below the deepest fingertips change no bin maximum that matters and meet no pad."""
     assert np.all(rot[:, 1:, 0] == 0.0) and np.all(rot[:, 0, 0] == 1.0)
     r = rot.astype(np.float32)
-    return Slabs(np.ascontiguousarray(loc), np.ascontiguousarray(r[:, 1:, 1:]))
+    return Slabs(np.ascontiguousarray(bases.w), np.ascontiguousarray(bases.q), np.ascontiguousarray(r[:, 1:, 1:]))
 
 
 @dataclass(frozen=True)

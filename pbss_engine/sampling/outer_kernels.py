@@ -18,9 +18,13 @@ from pbss_engine.sampling.jit import grow, hand_axis_row, hand_coordinate, kerne
 
 
 class Slabs(NamedTuple):
-    """Pass 1's groups, unexpanded: group g = orientation · s + sample (orientation-major)."""
+    """Pass 1's groups, unexpanded: group g = orientation · s + sample (orientation-major). The
+    cloud in a sample's (curvature, tangent, normal) basis is w[sample] · q, as sgemm computes it
+    (:func:`~pbss_engine.sampling.jit.hand_axis_row`): the kernels transform it themselves, one
+    sample at a time, instead of reading an (s, 3, n) array of it."""
 
-    loc: F32  # (s, 3, n) the cloud in each sample's (curvature, tangent, normal) basis [m]
+    w: F32  # (s, 3, 4) rows c, t, n of [B | −B·sample]: object frame → each sample's basis [m]
+    q: F32  # (4, n) the cloud in homogeneous coordinates, object frame [m]
     rot_yz: F32  # (k, 2, 2) per orientation, the hand's (y, z) rows over (tangent, normal)
 
 
@@ -118,10 +122,10 @@ def slab_bin_maxima(slabs, crop, grid):
     groups. crop: :class:`~pbss_engine.sampling.hand.Crop` (z_fin unused: finger points are not
     cropped in z); grid: :class:`~pbss_engine.sampling.hand.BinGrid`. Returns two (groups, bins)
     float32 tables, −inf where a bin holds no point."""
-    loc, rot = slabs.loc, slabs.rot_yz
+    w, q, rot = slabs.w, slabs.q, slabs.rot_yz
     half_x, palm_hx, z_palm = crop.half_x, crop.palm_half_x, crop.z_palm
     y0, inv_bin, nb = grid.y0, grid.inv_bin, grid.n_bins
-    s, n, k = loc.shape[0], loc.shape[2], rot.shape[0]
+    s, n, k = w.shape[0], q.shape[1], rot.shape[0]
     top = np.float32(nb - 1)
     zf = np.full((k * s, nb), -np.inf, np.float32)
     zq = np.full((k * s, nb), -np.inf, np.float32)
@@ -130,10 +134,13 @@ def slab_bin_maxima(slabs, crop, grid):
     qb, qe = np.empty(n + 1, np.float32), np.empty(n + 1, np.float32)  # ... and its palm-only points
     zs, bins = np.empty(n, np.float32), np.empty(n, np.int64)  # one orientation's z and bins of them
     ninf = np.float32(-np.inf)
+    xs, bs, es = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)  # one sample's cloud
     for si in range(s):
+        for axis, row in ((0, xs), (1, bs), (2, es)):  # the cloud in the sample's basis: loops that vectorise
+            hand_axis_row(w, si, axis, q, row)
         nf = nq = 0
         for p in range(n):  # without branches: every point written to both, kept by the counts
-            a, b, e = abs(loc[si, 0, p]), loc[si, 1, p], loc[si, 2, p]
+            a, b, e = abs(xs[p]), bs[p], es[p]
             fb[nf], fe[nf], qb[nq], qe[nq] = b, e, b, e
             fin = a <= half_x
             nf += fin
@@ -273,22 +280,25 @@ def slab_pad_points(slabs, crop, pads, grid):
     bins, between the pads (|y − centre| < half) and between fingertips and palm at some depth
     (z + depth ≥ tip, z ≤ z_top). pads: :class:`PadRule`. Returns (row, y − centre [m] float32,
     z [m] float32, cloud index), in group order (orientation-major) and point order."""
-    loc, rot = slabs.loc, slabs.rot_yz
+    w, q, rot = slabs.w, slabs.q, slabs.rot_yz
     half_x = crop.half_x
     sel, pick, c32, d32 = pads.row_of_group, pads.pick, pads.centre, pads.depth
     half, tip, z_top = pads.half, pads.tip, pads.z_top
     y0, inv_bin, nb = grid.y0, grid.inv_bin, grid.n_bins
-    s, n, k = loc.shape[0], loc.shape[2], rot.shape[0]
+    s, n, k = w.shape[0], q.shape[1], rot.shape[0]
     top = np.float32(nb - 1)
     slab = np.empty((s, n + 1), np.int64)  # per sample, its finger-slab points and their (b, e)
     sb, se = np.empty((s, n + 1), np.float32), np.empty((s, n + 1), np.float32)
     cnt = np.zeros(s, np.int64)
+    xs, bs, es = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
     for si in range(s):
+        for axis, row in ((0, xs), (1, bs), (2, es)):  # the cloud in the sample's basis
+            hand_axis_row(w, si, axis, q, row)
         c = 0
         for p in range(n):  # without branches: every point written, kept by the count
             slab[si, c] = p
-            sb[si, c], se[si, c] = loc[si, 1, p], loc[si, 2, p]
-            c += abs(loc[si, 0, p]) <= half_x
+            sb[si, c], se[si, c] = bs[p], es[p]
+            c += abs(xs[p]) <= half_x
         cnt[si] = c
     cap = 0
     for g in range(k * s):

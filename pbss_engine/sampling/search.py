@@ -19,7 +19,7 @@ from pbss_engine.gripper.registry import HandGeometry
 from pbss_engine.progress import Reporter, Task, task
 from pbss_engine.sampling.cloud import local_frames, surface_cloud
 from pbss_engine.sampling.config import F32, F64, I64, GraspMode, SamplerConfig
-from pbss_engine.sampling.hand import ModeGeometry, align_y, hands, mode_geometry, rotations
+from pbss_engine.sampling.hand import Hands, ModeGeometry, align_y, hands, mode_geometry, rotations
 from pbss_engine.sampling.inner import inner_open, inner_points, samples_with_inner_room, search_inner
 from pbss_engine.sampling.jit import kernel, kernels_cached
 from pbss_engine.sampling.outer import outer_slabs, search_outer
@@ -107,15 +107,14 @@ def search_candidates(
 def _search_chunks(cloud: _Cloud, geos: list[ModeGeometry], findings: dict[GraspMode, _Findings], *, step: int,
                    config: SamplerConfig, progress: Task) -> None:
     """Both passes of the search over every chunk of ``step`` samples, into ``findings``."""
-    npts = cloud.homogeneous.shape[1]
     rots = {g.mode: rotations(g.mode, config.num_orientations) for g in geos}
     for s0 in range(0, cloud.num_samples, step):
         smp = np.arange(s0, min(s0 + step, cloud.num_samples))
-        # the cloud in each sample's basis, (s, 3, n)
-        loc = (cloud.to_basis[smp].reshape(-1, 4) @ cloud.homogeneous).reshape(len(smp), 3, npts)
+        # the cloud in each sample's basis, as transforms the kernels apply themselves
+        bases = Hands(np.ascontiguousarray(cloud.to_basis[smp]), cloud.homogeneous)
         for g in geos:
             chunk = _outer_chunk if g.mode == "outer" else _inner_chunk
-            gs, axes, f2 = chunk(cloud, smp, loc, rots[g.mode], geo=g, config=config)
+            gs, axes, f2 = chunk(cloud, smp, bases, rots[g.mode], geo=g, config=config)
             out = findings[g.mode]
             out.samples.append(gs[f2.group])
             out.axes.append(axes[f2.group])
@@ -123,13 +122,13 @@ def _search_chunks(cloud: _Cloud, geos: list[ModeGeometry], findings: dict[Grasp
         progress.update(smp[-1] + 1)
 
 
-def _outer_chunk(cloud: _Cloud, smp: I64, loc: F32, rot: F64, *, geo: ModeGeometry,
+def _outer_chunk(cloud: _Cloud, smp: I64, bases: Hands, rot: F64, *, geo: ModeGeometry,
                  config: SamplerConfig) -> tuple[I64, F64, Found]:
     """Outer grasps of the chunk's samples `smp`: (sample of each pass-2 group, its hand axes, what
     pass 2 found)."""
     gs = np.tile(smp, len(rot))
     axes = np.einsum("kij,sjl->ksil", rot, cloud.basis[smp]).reshape(-1, 3, 3)
-    f1 = search_outer(outer_slabs(loc, rot), axes, cloud.normals, geo, config)
+    f1 = search_outer(outer_slabs(bases, rot), axes, cloud.normals, geo, config)
     # groups orientation-major; back to sample-major for pass 2
     f1 = f1.take(np.argsort((f1.group % len(smp)) * len(rot) + f1.group // len(smp)))
     # pass 2: turn each hand so its closing axis is the contacts' antipodal axis, search again
@@ -139,10 +138,10 @@ def _outer_chunk(cloud: _Cloud, smp: I64, loc: F32, rot: F64, *, geo: ModeGeomet
     return gs, refined, search_outer(points, refined, cloud.normals, geo, config)
 
 
-def _inner_chunk(cloud: _Cloud, smp: I64, loc: F32, rot: F64, *, geo: ModeGeometry,
+def _inner_chunk(cloud: _Cloud, smp: I64, bases: Hands, rot: F64, *, geo: ModeGeometry,
                  config: SamplerConfig) -> tuple[I64, F64, Found]:
     """:func:`_outer_chunk` of inner grasps."""
-    gs = np.repeat(smp[samples_with_inner_room(loc, geo)], len(rot))
+    gs = np.repeat(smp[samples_with_inner_room(bases, geo)], len(rot))
     axes = np.einsum("kij,sjl->skil", rot, cloud.basis[gs[:: len(rot)]]).reshape(-1, 3, 3)
     has_gap = inner_open(cloud.homogeneous, cloud.centres[gs], axes, geo, config)
     gs, axes = gs[has_gap], axes[has_gap]
