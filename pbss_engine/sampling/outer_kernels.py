@@ -168,24 +168,25 @@ def hand_bin_maxima(hands, crop, grid):
     y0, inv_bin, nb = grid.y0, grid.inv_bin, grid.n_bins
     groups, n = w.shape[0], q.shape[1]
     top = np.float32(nb - 1)
-    zf = np.full((groups, nb), -np.inf, np.float32)
-    zq = np.full((groups, nb), -np.inf, np.float32)
-    acc = np.empty((LANES, nb), np.float32)
+    zf, zq = np.empty((groups, nb), np.float32), np.empty((groups, nb), np.float32)
+    acc = np.empty((LANES, 2 * nb), np.float32)
+    both = np.empty(2 * nb, np.float32)  # one group's finger bins, then its palm-only bins
     xs, ys, zs = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
-    bins = np.empty(n, np.int64)
-    fz, qz = np.empty(n, np.float32), np.empty(n, np.float32)  # z of the finger / palm-only points, else −inf
+    bins, vz = np.empty(n, np.int64), np.empty(n, np.float32)
     ninf = np.float32(-np.inf)
     for g in range(groups):
         for axis, row in ((0, xs), (1, ys), (2, zs)):  # every point transformed: loops that vectorise
             hand_axis_row(w, g, axis, q, row)
         for p in range(n):  # the crops as selects, no branch: this loop vectorises too
-            bins[p] = lateral_bin(ys[p], y0, inv_bin, top)
             a, z = abs(xs[p]), zs[p]
             fin = a <= half_x
-            fz[p] = z if (fin and z >= z_fin) else ninf
-            qz[p] = z if ((not fin) and a <= palm_hx and z >= z_palm) else ninf
-        bin_max_into(acc, bins, fz, n, zf[g])
-        bin_max_into(acc, bins, qz, n, zq[g])
+            palm = (not fin) and a <= palm_hx and z >= z_palm
+            bins[p] = lateral_bin(ys[p], y0, inv_bin, top) + (nb if palm else 0)
+            vz[p] = z if ((fin and z >= z_fin) or palm) else ninf  # −inf: cropped
+        both[:] = ninf
+        bin_max_into(acc, bins, vz, n, both)  # both tables in one scatter
+        for b in range(nb):
+            zf[g, b], zq[g, b] = both[b], both[nb + b]
     return zf, np.maximum(zf, zq)
 
 
