@@ -25,7 +25,12 @@ from pbss_engine.sampling.jit import kernel, kernels_cached
 from pbss_engine.sampling.outer import outer_slabs, search_outer
 from pbss_engine.sampling.records import Candidate, Found, SampleResult, make_candidates
 
-CHUNK_PAIRS = 1_500_000  # (sample, point) pairs per chunk of pass 1: bounds memory, not speed
+# (sample, point) pairs ÷ 3 per chunk of pass 1: bounds its kernels' buffers (the candidates do not
+# depend on it). At 1,500,000 the buffers were large enough that the allocator handed them back to
+# the system after every chunk, and the page faults of fresh ones cost ~8 % of the sampling time
+# (67,000 minor faults on the four benchmark objects; none at 600,000). Much smaller chunks pay
+# the per-chunk Python and dispatch overhead instead (150,000: 1.3x slower).
+CHUNK_PAIRS = 600_000
 
 
 def sample_candidates(
