@@ -87,12 +87,17 @@ def inner_has_gap(hands, crop, gap):
     groups, n = w.shape[0], q.shape[1]
     out = np.zeros(groups, np.bool_)
     occ = np.zeros(nb, np.bool_)
+    xs, col = np.empty(n, np.float32), np.empty(n + 1, np.int64)
     for g in range(groups):
         occ[:] = False
-        for p in range(n):
-            a = abs(hand_coordinate(w, g, 0, q, p))
-            if not a <= hx0:  # the gap's column, the narrowest of the crops
-                continue
+        hand_axis_row(w, g, 0, q, xs)  # x of every point, a loop that vectorises
+        nc = 0
+        for p in range(n):  # the gap's column, the narrowest of the crops, compacted without branches
+            col[nc] = p
+            nc += abs(xs[p]) <= hx0
+        for t in range(nc):
+            p = col[t]
+            a = abs(xs[p])
             y, z = hand_coordinate(w, g, 1, q, p), hand_coordinate(w, g, 2, q, p)
             if _inner_kept(a, y, z, crop) and z >= tip and z <= palm and y >= 0.0:
                 occ[min(int(y * inv_bin), nb - 1)] = True
