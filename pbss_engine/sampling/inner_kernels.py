@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pbss_engine.sampling.jit import grow, hand_coordinate, kernel
+from pbss_engine.sampling.jit import grow, hand_axis_row, hand_coordinate, kernel
 
 
 class InnerCrop(NamedTuple):
@@ -87,12 +87,17 @@ def inner_has_gap(hands, crop, gap):
     groups, n = w.shape[0], q.shape[1]
     out = np.zeros(groups, np.bool_)
     occ = np.zeros(nb, np.bool_)
+    xs, col = np.empty(n, np.float32), np.empty(n + 1, np.int64)
     for g in range(groups):
         occ[:] = False
-        for p in range(n):
-            a = abs(hand_coordinate(w, g, 0, q, p))
-            if not a <= hx0:  # the gap's column, the narrowest of the crops
-                continue
+        hand_axis_row(w, g, 0, q, xs)  # x of every point, a loop that vectorises
+        nc = 0
+        for p in range(n):  # the gap's column, the narrowest of the crops, compacted without branches
+            col[nc] = p
+            nc += abs(xs[p]) <= hx0
+        for t in range(nc):
+            p = col[t]
+            a = abs(xs[p])
             y, z = hand_coordinate(w, g, 1, q, p), hand_coordinate(w, g, 2, q, p)
             if _inner_kept(a, y, z, crop) and z >= tip and z <= palm and y >= 0.0:
                 occ[min(int(y * inv_bin), nb - 1)] = True
@@ -111,17 +116,21 @@ def inner_has_gap(hands, crop, gap):
 
 
 @kernel
-def inner_gate(loc, r2, e_lo, e_hi):
-    """Per sample, is any point of the cloud in its basis (loc: (s, 3, n) float32 (curvature,
-    tangent, normal) coordinates [m]) at normal coordinate e_lo < e ≤ e_hi and within the cylinder
-    a² + b² ≤ r2 [m²] about the normal? Returns (s,) bool."""
-    s, n = loc.shape[0], loc.shape[2]
+def inner_gate(bases, r2, e_lo, e_hi):
+    """Per sample, is any point of the cloud in its basis ((curvature, tangent, normal) coordinates
+    [m], bases.w[sample] · bases.q as sgemm computes it, :func:`~pbss_engine.sampling.jit.hand_coordinate`)
+    at normal coordinate e_lo < e ≤ e_hi and within the cylinder a² + b² ≤ r2 [m²] about the
+    normal? bases: :class:`~pbss_engine.sampling.hand.Hands` (w: (s, 3, 4), q: (4, n)). Returns (s,) bool."""
+    w, q = bases.w, bases.q
+    s, n = w.shape[0], q.shape[1]
     out = np.zeros(s, np.bool_)
+    es = np.empty(n, np.float32)
     for si in range(s):
+        hand_axis_row(w, si, 2, q, es)  # the normal coordinate of every point, a loop that vectorises
         for p in range(n):
-            e = loc[si, 2, p]
+            e = es[p]
             if e > e_lo and e <= e_hi:
-                a, b = loc[si, 0, p], loc[si, 1, p]
+                a, b = hand_coordinate(w, si, 0, q, p), hand_coordinate(w, si, 1, q, p)
                 if a * a + b * b <= r2:
                     out[si] = True
                     break

@@ -14,13 +14,17 @@ from typing import NamedTuple
 import numpy as np
 
 from pbss_engine.sampling.config import F32, I64, Bools
-from pbss_engine.sampling.jit import grow, hand_axis_row, kernel, lateral_bin
+from pbss_engine.sampling.jit import grow, hand_axis_row, hand_coordinate, kernel, lateral_bin
 
 
 class Slabs(NamedTuple):
-    """Pass 1's groups, unexpanded: group g = orientation · s + sample (orientation-major)."""
+    """Pass 1's groups, unexpanded: group g = orientation · s + sample (orientation-major). The
+    cloud in a sample's (curvature, tangent, normal) basis is w[sample] · q, as sgemm computes it
+    (:func:`~pbss_engine.sampling.jit.hand_axis_row`): the kernels transform it themselves, one
+    sample at a time, instead of reading an (s, 3, n) array of it."""
 
-    loc: F32  # (s, 3, n) the cloud in each sample's (curvature, tangent, normal) basis [m]
+    w: F32  # (s, 3, 4) rows c, t, n of [B | −B·sample]: object frame → each sample's basis [m]
+    q: F32  # (4, n) the cloud in homogeneous coordinates, object frame [m]
     rot_yz: F32  # (k, 2, 2) per orientation, the hand's (y, z) rows over (tangent, normal)
 
 
@@ -84,6 +88,33 @@ class ContactRule(NamedTuple):
     cos_cone: float  # most contact normals within this cosine of ±Y
 
 
+LANES = 4  # interleaved tables of :func:`bin_max_into`
+
+
+@kernel
+def bin_max_into(acc, bins, zs, m, row):
+    """row[b] = max(row[b], zs[i] for i < m with bins[i] = b): a scatter-maximum. Consecutive points
+    often share a bin, so LANES tables in acc ((LANES, bins) float32, scratch) take every LANES-th
+    point and are reduced afterwards: no chain of read-after-write through one entry. A maximum
+    does not depend on the order, so the result is that of one table."""
+    nb = row.shape[0]
+    for lane in range(LANES):
+        for b in range(nb):
+            acc[lane, b] = -np.inf
+    m4 = m - m % LANES
+    for i in range(0, m4, LANES):
+        for lane in range(LANES):
+            b = bins[i + lane]
+            acc[lane, b] = max(acc[lane, b], zs[i + lane])
+    for i in range(m4, m):
+        acc[0, bins[i]] = max(acc[0, bins[i]], zs[i])
+    for b in range(nb):
+        v = row[b]
+        for lane in range(LANES):
+            v = max(v, acc[lane, b])
+        row[b] = v
+
+
 @kernel
 def slab_bin_maxima(slabs, crop, grid):
     """Per (group, bin) the highest hand z [m] of the finger-slab points (zf) and of the points that
@@ -91,40 +122,40 @@ def slab_bin_maxima(slabs, crop, grid):
     groups. crop: :class:`~pbss_engine.sampling.hand.Crop` (z_fin unused: finger points are not
     cropped in z); grid: :class:`~pbss_engine.sampling.hand.BinGrid`. Returns two (groups, bins)
     float32 tables, −inf where a bin holds no point."""
-    loc, rot = slabs.loc, slabs.rot_yz
+    w, q, rot = slabs.w, slabs.q, slabs.rot_yz
     half_x, palm_hx, z_palm = crop.half_x, crop.palm_half_x, crop.z_palm
     y0, inv_bin, nb = grid.y0, grid.inv_bin, grid.n_bins
-    s, n, k = loc.shape[0], loc.shape[2], rot.shape[0]
+    s, n, k = w.shape[0], q.shape[1], rot.shape[0]
     top = np.float32(nb - 1)
     zf = np.full((k * s, nb), -np.inf, np.float32)
     zq = np.full((k * s, nb), -np.inf, np.float32)
-    fb, fe = np.empty(n, np.float32), np.empty(n, np.float32)  # one sample's finger-slab points
-    qb, qe = np.empty(n, np.float32), np.empty(n, np.float32)  # ... and its palm-only points
+    acc = np.empty((LANES, nb), np.float32)
+    fb, fe = np.empty(n + 1, np.float32), np.empty(n + 1, np.float32)  # one sample's finger-slab points
+    qb, qe = np.empty(n + 1, np.float32), np.empty(n + 1, np.float32)  # ... and its palm-only points
     zs, bins = np.empty(n, np.float32), np.empty(n, np.int64)  # one orientation's z and bins of them
+    ninf = np.float32(-np.inf)
+    xs, bs, es = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)  # one sample's cloud
     for si in range(s):
+        for axis, row in ((0, xs), (1, bs), (2, es)):  # the cloud in the sample's basis: loops that vectorise
+            hand_axis_row(w, si, axis, q, row)
         nf = nq = 0
-        for p in range(n):
-            a = abs(loc[si, 0, p])
-            if a <= half_x:
-                fb[nf], fe[nf] = loc[si, 1, p], loc[si, 2, p]
-                nf += 1
-            elif a <= palm_hx:
-                qb[nq], qe[nq] = loc[si, 1, p], loc[si, 2, p]
-                nq += 1
-        for o in range(k):  # one group's row at a time: rotate (a loop that vectorises), then reduce
+        for p in range(n):  # without branches: every point written to both, kept by the counts
+            a, b, e = abs(xs[p]), bs[p], es[p]
+            fb[nf], fe[nf], qb[nq], qe[nq] = b, e, b, e
+            fin = a <= half_x
+            nf += fin
+            nq += (not fin) and a <= palm_hx
+        for o in range(k):  # one group's row at a time: rotate (loops that vectorise), then reduce
             cy, cz, dy, dz = rot[o, 0, 0], rot[o, 0, 1], rot[o, 1, 0], rot[o, 1, 1]
-            row_f, row_q = zf[o * s + si], zq[o * s + si]
             for i in range(nf):
                 zs[i] = dy * fb[i] + dz * fe[i]
                 bins[i] = lateral_bin(cy * fb[i] + cz * fe[i], y0, inv_bin, top)
-            for i in range(nf):
-                row_f[bins[i]] = max(row_f[bins[i]], zs[i])
-            for i in range(nq):
-                zs[i] = dy * qb[i] + dz * qe[i]
+            bin_max_into(acc, bins, zs, nf, zf[o * s + si])
+            for i in range(nq):  # a palm-only point below z_palm counts as −inf: no branch
+                z = dy * qb[i] + dz * qe[i]
+                zs[i] = z if z >= z_palm else ninf
                 bins[i] = lateral_bin(cy * qb[i] + cz * qe[i], y0, inv_bin, top)
-            for i in range(nq):
-                if zs[i] >= z_palm:
-                    row_q[bins[i]] = max(row_q[bins[i]], zs[i])
+            bin_max_into(acc, bins, zs, nq, zq[o * s + si])
     return zf, np.maximum(zf, zq)
 
 
@@ -137,22 +168,25 @@ def hand_bin_maxima(hands, crop, grid):
     y0, inv_bin, nb = grid.y0, grid.inv_bin, grid.n_bins
     groups, n = w.shape[0], q.shape[1]
     top = np.float32(nb - 1)
-    zf = np.full((groups, nb), -np.inf, np.float32)
-    zq = np.full((groups, nb), -np.inf, np.float32)
+    zf, zq = np.empty((groups, nb), np.float32), np.empty((groups, nb), np.float32)
+    acc = np.empty((LANES, 2 * nb), np.float32)
+    both = np.empty(2 * nb, np.float32)  # one group's finger bins, then its palm-only bins
     xs, ys, zs = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
+    bins, vz = np.empty(n, np.int64), np.empty(n, np.float32)
+    ninf = np.float32(-np.inf)
     for g in range(groups):
         for axis, row in ((0, xs), (1, ys), (2, zs)):  # every point transformed: loops that vectorise
             hand_axis_row(w, g, axis, q, row)
-        row_f, row_q = zf[g], zq[g]
-        for p in range(n):
+        for p in range(n):  # the crops as selects, no branch: this loop vectorises too
             a, z = abs(xs[p]), zs[p]
-            if a <= half_x:
-                if z >= z_fin:
-                    bi = lateral_bin(ys[p], y0, inv_bin, top)
-                    row_f[bi] = max(row_f[bi], z)
-            elif a <= palm_hx and z >= z_palm:
-                bi = lateral_bin(ys[p], y0, inv_bin, top)
-                row_q[bi] = max(row_q[bi], z)
+            fin = a <= half_x
+            palm = (not fin) and a <= palm_hx and z >= z_palm
+            bins[p] = lateral_bin(ys[p], y0, inv_bin, top) + (nb if palm else 0)
+            vz[p] = z if ((fin and z >= z_fin) or palm) else ninf  # −inf: cropped
+        both[:] = ninf
+        bin_max_into(acc, bins, vz, n, both)  # both tables in one scatter
+        for b in range(nb):
+            zf[g, b], zq[g, b] = both[b], both[nb + b]
     return zf, np.maximum(zf, zq)
 
 
@@ -247,28 +281,34 @@ def slab_pad_points(slabs, crop, pads, grid):
     bins, between the pads (|y − centre| < half) and between fingertips and palm at some depth
     (z + depth ≥ tip, z ≤ z_top). pads: :class:`PadRule`. Returns (row, y − centre [m] float32,
     z [m] float32, cloud index), in group order (orientation-major) and point order."""
-    loc, rot = slabs.loc, slabs.rot_yz
+    w, q, rot = slabs.w, slabs.q, slabs.rot_yz
     half_x = crop.half_x
     sel, pick, c32, d32 = pads.row_of_group, pads.pick, pads.centre, pads.depth
     half, tip, z_top = pads.half, pads.tip, pads.z_top
     y0, inv_bin, nb = grid.y0, grid.inv_bin, grid.n_bins
-    s, n, k = loc.shape[0], loc.shape[2], rot.shape[0]
+    s, n, k = w.shape[0], q.shape[1], rot.shape[0]
     top = np.float32(nb - 1)
-    slab = np.empty((s, n), np.int64)  # per sample, its finger-slab points and their (b, e)
-    sb, se = np.empty((s, n), np.float32), np.empty((s, n), np.float32)
+    slab = np.empty((s, n + 1), np.int64)  # per sample, its finger-slab points and their (b, e)
+    sb, se = np.empty((s, n + 1), np.float32), np.empty((s, n + 1), np.float32)
     cnt = np.zeros(s, np.int64)
+    xs, bs, es = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
     for si in range(s):
-        for p in range(n):
-            if abs(loc[si, 0, p]) <= half_x:
-                slab[si, cnt[si]] = p
-                sb[si, cnt[si]], se[si, cnt[si]] = loc[si, 1, p], loc[si, 2, p]
-                cnt[si] += 1
+        for axis, row in ((0, xs), (1, bs), (2, es)):  # the cloud in the sample's basis
+            hand_axis_row(w, si, axis, q, row)
+        c = 0
+        for p in range(n):  # without branches: every point written, kept by the count
+            slab[si, c] = p
+            sb[si, c], se[si, c] = bs[p], es[p]
+            c += abs(xs[p]) <= half_x
+        cnt[si] = c
     cap = 0
     for g in range(k * s):
         if sel[g] >= 0:
             cap += cnt[g % s]
     bj, by = np.empty(cap, np.int64), np.empty(cap, np.float32)
     bz, bp = np.empty(cap, np.float32), np.empty(cap, np.int64)
+    inside = np.empty(n, np.bool_)
+    cand = np.empty(n + 1, np.int64)
     m = 0
     for o in range(k):
         cy, cz, dy, dz = rot[o, 0, 0], rot[o, 0, 1], rot[o, 1, 0], rot[o, 1, 1]
@@ -279,15 +319,20 @@ def slab_pad_points(slabs, crop, pads, grid):
                 continue
             c, d = c32[r], d32[r]
             pick_g = pick[g]
-            for i in range(cnt[si]):
-                b, e = sb[si, i], se[si, i]
-                z = dy * b + dz * e
-                if not (z + d >= tip and z <= z_top):  # the cheap tests first
-                    continue
+            b_, e_, nc = sb[si], se[si], 0
+            for i in range(cnt[si]):  # the z tests of every point, a loop that vectorises
+                z = dy * b_[i] + dz * e_[i]
+                inside[i] = (z + d >= tip) & (z <= z_top)
+            for i in range(cnt[si]):  # those inside, compacted without branches
+                cand[nc] = i
+                nc += inside[i]
+            for t in range(nc):  # the bins and the pads' faces only for them
+                i = cand[t]
+                b, e = b_[i], e_[i]
                 y = cy * b + cz * e
                 yr = y - c
                 if pick_g[lateral_bin(y, y0, inv_bin, top)] and abs(yr) < half:
-                    bj[m], by[m], bz[m], bp[m] = r, yr, z, slab[si, i]
+                    bj[m], by[m], bz[m], bp[m] = r, yr, dy * b + dz * e, slab[si, i]
                     m += 1
     return bj[:m], by[:m], bz[:m], bp[:m]
 
@@ -306,7 +351,9 @@ def hand_pad_points(hands, crop, pads, grid):
     cap = 16 * max(n, 1)
     bj, by = np.empty(cap, np.int64), np.empty(cap, np.float32)
     bz, bp = np.empty(cap, np.float32), np.empty(cap, np.int64)
-    xs, ys, zs = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
+    xs, zs = np.empty(n, np.float32), np.empty(n, np.float32)
+    inside = np.empty(n, np.bool_)
+    cand = np.empty(n + 1, np.int64)
     m = 0
     for g in range(groups):
         r = sel[g]
@@ -314,17 +361,22 @@ def hand_pad_points(hands, crop, pads, grid):
             continue
         if m + n > bj.shape[0]:
             bj, by, bz, bp = grow(bj), grow(by), grow(bz), grow(bp)
-        for axis, row in ((0, xs), (1, ys), (2, zs)):
-            hand_axis_row(w, g, axis, q, row)
+        hand_axis_row(w, g, 0, q, xs)  # x and z of every point: loops that vectorise
+        hand_axis_row(w, g, 2, q, zs)
         c, d, pick_g = c32[r], d32[r], pick[g]
-        for p in range(n):
+        for p in range(n):  # the x and z tests, vectorised too
             z = zs[p]
-            if not (abs(xs[p]) <= half_x and z >= z_fin and z + d >= tip and z <= z_top):  # the cheap tests first
-                continue
-            y = ys[p]
+            inside[p] = (abs(xs[p]) <= half_x) & (z >= z_fin) & (z + d >= tip) & (z <= z_top)
+        nc = 0
+        for p in range(n):  # those inside, compacted without branches
+            cand[nc] = p
+            nc += inside[p]
+        for t in range(nc):  # y, its bin and the pads' faces only for them
+            p = cand[t]
+            y = hand_coordinate(w, g, 1, q, p)
             yr = y - c
             if pick_g[lateral_bin(y, y0, inv_bin, top)] and abs(yr) < half:
-                bj[m], by[m], bz[m], bp[m] = r, yr, z, p
+                bj[m], by[m], bz[m], bp[m] = r, yr, zs[p], p
                 m += 1
     return bj[:m], by[:m], bz[:m], bp[:m]
 
@@ -341,22 +393,30 @@ def pad_contacts(points, normals, closing, counted, rule):  # noqa: PLR0912, PLR
     (rows, 3) float64 each row's hand Y in the object frame; counted: (rows,) bool.
     Returns lo, hi (rows,) [m], good (rows,), axis (rows, 3) the antipodal axis (mean contact
     normal on +Y minus that on −Y, object frame, not normalised) and the contacts' mean z [m]."""
-    j, pt = points.row, points.point
-    yy, zz = np.empty(j.shape[0]), np.empty(j.shape[0])
-    for i in range(j.shape[0]):
-        yy[i] = np.float64(points.y[i])
-        zz[i] = np.float64(points.z[i]) + points.depth[j[i]]
+    j, pt, y32, z32, dep = points.row, points.point, points.y, points.z, points.depth
     tip, palm, min_points, tol = rule.tip, rule.palm, rule.min_points, rule.tol
     cos_a, cos_c = rule.cos_antipodal, rule.cos_cone
-    n = counted.shape[0]
+    n, m = counted.shape[0], j.shape[0]
+    # the points come in runs of one row (sorted by row, as the pad-point kernels give them): each
+    # run's sums and extremes are held in registers, loaded before it and stored after it, so every
+    # row's values see the same operations in the same order as point by point, in any input order
+    ends = np.empty(m + 1, np.int64)  # ends[i]: past the last point of the run starting at i
     lo, hi = np.full(n, np.inf), np.full(n, -np.inf)
     num = np.zeros(n, np.int64)
-    for i in range(j.shape[0]):
-        if zz[i] >= tip and zz[i] <= palm:
-            r = j[i]
-            lo[r] = min(lo[r], yy[i])
-            hi[r] = max(hi[r], yy[i])
-            num[r] += 1
+    i = 0
+    while i < m:
+        r, t = j[i], i
+        lo_r, hi_r, num_r, d = lo[r], hi[r], num[r], dep[r]
+        while t < m and j[t] == r:
+            z = np.float64(z32[t]) + d
+            if z >= tip and z <= palm:
+                y = np.float64(y32[t])
+                lo_r = min(lo_r, y)
+                hi_r = max(hi_r, y)
+                num_r += 1
+            t += 1
+        lo[r], hi[r], num[r] = lo_r, hi_r, num_r
+        ends[i], i = t, t
     good = np.empty(n, np.bool_)
     for r in range(n):
         good[r] = (counted[r] or num[r] >= min_points) and np.isfinite(lo[r])
@@ -364,26 +424,41 @@ def pad_contacts(points, normals, closing, counted, rule):  # noqa: PLR0912, PLR
     # row the first contacts, those facing the pad, the sum of their normals and of the contacts' z
     cnt, nfac = np.zeros((2, n), np.int64), np.zeros((2, n), np.int64)
     mean, zs = np.zeros((2, n, 3)), np.zeros((2, n))
-    for i in range(j.shape[0]):
-        z = zz[i]
-        if not (z >= tip and z <= palm):
-            continue
-        r, y = j[i], yy[i]
-        at_hi, at_lo = abs(y - hi[r]) <= tol, abs(y - lo[r]) <= tol
-        if not (at_hi or at_lo):
-            continue
-        k = pt[i]
-        n0, n1, n2 = np.float64(normals[k, 0]), np.float64(normals[k, 1]), np.float64(normals[k, 2])
-        dot = n0 * closing[r, 0] + n1 * closing[r, 1] + n2 * closing[r, 2]
-        for sd in range(2):
-            if at_hi if sd == 0 else at_lo:
-                cnt[sd, r] += 1
-                zs[sd, r] += z
-                if (dot if sd == 0 else -dot) >= cos_c:
-                    nfac[sd, r] += 1
-                    mean[sd, r, 0] += n0
-                    mean[sd, r, 1] += n1
-                    mean[sd, r, 2] += n2
+    first = np.empty(m + 1, np.int64)
+    i = 0
+    while i < m:
+        r, e = j[i], ends[i]
+        d, lo_r, hi_r = dep[r], lo[r], hi[r]
+        x0, x1, x2 = closing[r, 0], closing[r, 1], closing[r, 2]
+        c_hi, c_lo, f_hi, f_lo, z_hi, z_lo = cnt[0, r], cnt[1, r], nfac[0, r], nfac[1, r], zs[0, r], zs[1, r]
+        h0, h1, h2, l0, l1, l2 = mean[0, r, 0], mean[0, r, 1], mean[0, r, 2], mean[1, r, 0], mean[1, r, 1], mean[1, r, 2]
+        nc = 0
+        for t in range(i, e):  # the first contacts of either side, compacted without branches
+            z = np.float64(z32[t]) + d
+            y = np.float64(y32[t])
+            first[nc] = t
+            nc += (z >= tip) & (z <= palm) & ((abs(y - hi_r) <= tol) | (abs(y - lo_r) <= tol))
+        for u in range(nc):  # adding 0.0 leaves a sum as it is (none of them is −0.0): no branches
+            t = first[u]
+            z = np.float64(z32[t]) + d
+            y = np.float64(y32[t])
+            at_hi, at_lo = abs(y - hi_r) <= tol, abs(y - lo_r) <= tol
+            k = pt[t]
+            n0, n1, n2 = np.float64(normals[k, 0]), np.float64(normals[k, 1]), np.float64(normals[k, 2])
+            dot = n0 * x0 + n1 * x1 + n2 * x2
+            fh, fl = at_hi & (dot >= cos_c), at_lo & (-dot >= cos_c)
+            c_hi += at_hi
+            c_lo += at_lo
+            z_hi += z if at_hi else 0.0
+            z_lo += z if at_lo else 0.0
+            f_hi += fh
+            f_lo += fl
+            h0, h1, h2 = h0 + (n0 if fh else 0.0), h1 + (n1 if fh else 0.0), h2 + (n2 if fh else 0.0)
+            l0, l1, l2 = l0 + (n0 if fl else 0.0), l1 + (n1 if fl else 0.0), l2 + (n2 if fl else 0.0)
+        cnt[0, r], cnt[1, r], nfac[0, r], nfac[1, r], zs[0, r], zs[1, r] = c_hi, c_lo, f_hi, f_lo, z_hi, z_lo
+        mean[0, r, 0], mean[0, r, 1], mean[0, r, 2] = h0, h1, h2
+        mean[1, r, 0], mean[1, r, 1], mean[1, r, 2] = l0, l1, l2
+        i = e
     axis = np.zeros((n, 3))
     zsum, zcnt = np.zeros(n), np.zeros(n)
     for sd in range(2):
