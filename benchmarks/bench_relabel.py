@@ -8,7 +8,7 @@ robustness of the new labels the way ``pbss eval`` does: its seeded selection of
 ``--robust-max`` good and as many confirmed discovered grasps, its perturbations and draws.
 Prints one JSON line; ``--out FILE`` also keeps each sampled grasp's scores.
 
-    python benchmarks/bench_relabel.py RUN_DIR [--variant new] [--robust-max 50] [--out FILE]
+    python benchmarks/bench_relabel.py RUN_DIR [--variant new] [--robust-max 50] [--out FILE] [--gripper NAME]
 """
 
 from __future__ import annotations
@@ -58,6 +58,9 @@ def main() -> int:
     ap.add_argument("--variant", default="new", help="physics variant (default new: this version's contact defaults)")
     ap.add_argument("--robust-max", type=int, default=50, help="good and confirmed discovered grasps each (default 50)")
     ap.add_argument("--workers", type=int, default=2, help="simulation threads (default 2)")
+    ap.add_argument("--gripper", default=None,
+                    help="re-simulate with this gripper model instead of the run's (the same hand geometry, "
+                         "e.g. another pad model; default: the run's)")
     ap.add_argument("--out", type=Path, default=None, help="JSON file for the figures and per-grasp scores (default: none)")
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -69,7 +72,7 @@ def main() -> int:
         physics = replace(cfg.physics, impratio=d.impratio, torsional_friction=d.torsional_friction)
     else:
         physics, _ = variant_physics(cfg.physics, args.variant)
-    gripper = load_gripper(cfg.gripper)
+    gripper = load_gripper(args.gripper or cfg.gripper)
     obj = load_mesh(run["object"]["path"], scale=float(run["object"]["scale"]), bodies=cfg.bodies)
     lr = load_run(f)
     old = valid(score_candidates(lr.candidates, lr.trajectories, cfg.metric), lr.confirmations,
@@ -94,7 +97,7 @@ def main() -> int:
     own = {r.candidate_id: r for r in ng} | {r.candidate_id: r for r in score_candidates(confs, ctrajs, cfg.metric)}
     detail = [{"id": c.id, "kind": "good" if i < len(good) else "disc", "score": own[c.id].scores[own[c.id].worst].score,
                "held": rob.held[:, i].tolist(), "scores": rob.scores[:, i].tolist()} for i, c in enumerate(good + found)]
-    out = {"object": f.name, "gripper": cfg.gripper, "variant": args.variant, "candidates": len(lr.candidates),
+    out = {"object": f.name, "gripper": gripper.name, "variant": args.variant, "candidates": len(lr.candidates),
            "old": {"good": len(old[0]), "discovered": len(old[1]), "confirmed": len(old[2])},
            "new": {"good": len(ng), "discovered": len(nd), "confirmed": len(nc)},
            "robust": {"n": len(w), "held": int(w.sum()), "n_good": len(good), "held_good": int(w[: len(good)].sum()),
