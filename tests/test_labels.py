@@ -340,3 +340,62 @@ def score_ok(t) -> bool:  # type: ignore[no-untyped-def]
     from pbss_engine.metric import MetricConfig, score_poses
 
     return score_poses(t.poses, t.fell, MetricConfig()).outcome is Outcome.GOOD
+
+
+# -- rescoring a run made with early stop ---------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def stopped_and_whole(tmp_path_factory: pytest.TempPathFactory, cache_dir: Path) -> tuple[Path, Path]:
+    """The slippery mug twice: trials stopped once decided (early_stop), and whole trials."""
+    base = tmp_path_factory.mktemp("early")
+    obj = demo_object(base)
+    out = []
+    for stop in (True, False):
+        cfg = load_config(None, {"object": str(obj), "max_candidates": 16, "workers": 2, "early_stop": stop,
+                                 "physics.friction": 0.05, "physics.density": 3000.0})
+        stages.run_pipeline(cfg, out=base / f"run{int(stop)}", cache_dir=cache_dir)
+        out.append(base / f"run{int(stop)}")
+    return out[0], out[1]
+
+
+def test_rescore_finishes_the_stopped_trials_new_thresholds_do_not_decide(
+        stopped_and_whole: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Under stricter thresholds a trial stopped as still and good may not be: rescore says how many
+    such labels are approximate, and --finish simulates exactly those trials to the end, after which the
+    run holds (there) the whole run's trials and labels them as the whole run does."""
+    import shutil
+    from dataclasses import replace
+
+    from pbss_engine.io.results import read_results
+    from pbss_engine.io.trajectories import load_trajectories
+
+    stopped, whole = stopped_and_whole
+    run = tmp_path / "run"
+    shutil.copytree(stopped, run)
+    strict = ["--threshold", "0.99", "--discovered-threshold", "0.99", "--json"]
+    assert cli.main(["rescore", str(run), *strict]) == 0
+    before = json.loads(capsys.readouterr().out)
+    assert before["undecided"] > 0 and before["finished"] == 0
+    loaded = pipeline.load_run(run)
+    ids = pipeline.undecided_trials(loaded, replace(loaded.config.metric, threshold=0.99, discovered_threshold=0.99))
+    assert len(ids) == before["undecided"]
+    assert cli.main(["rescore", str(run), *strict[:4]]) == 0
+    assert "add --finish" in capsys.readouterr().out
+
+    assert cli.main(["rescore", str(run), *strict, "--finish"]) == 0
+    after = json.loads(capsys.readouterr().out)
+    assert after["finished"] == before["undecided"] and after["undecided"] == 0
+    mine = {(t.candidate_id, t.gravity_id): t for t in load_trajectories(run / "trajectories.npz")}
+    ref = {(t.candidate_id, t.gravity_id): t for t in load_trajectories(whole / "trajectories.npz")}
+    for key, t in mine.items():
+        if key[0] in ids:  # finished: the whole trial, bit for bit
+            assert t.steps == ref[key].steps and np.array_equal(t.poses, ref[key].poses)
+            assert np.array_equal(t.qpos, ref[key].qpos)
+    assert cli.main(["rescore", str(whole), *strict[:4]]) == 0
+    capsys.readouterr()
+    a = read_results(run / "rescored" / "results.json").outcomes
+    b = read_results(whole / "rescored" / "results.json").outcomes
+    assert {i: a[i] for i in ids} == {i: b[i] for i in ids}
+    assert cli.main(["rescore", str(run), *strict]) == 0  # nothing left to finish
+    assert json.loads(capsys.readouterr().out)["undecided"] == 0

@@ -699,9 +699,34 @@ def load_run(folder: Path, *, with_qpos: bool = False) -> LoadedRun:
     return LoadedRun(f, run, cands, trajs, conf, conf_trajs)
 
 
-def rescore_run(
+def undecided_trials(run: LoadedRun, metric: MetricConfig) -> list[str]:
+    """The candidates with a trial that the run stopped once decided under its own thresholds
+    (``early_stop``) and that ``metric`` does not decide from what it recorded: re-scored under
+    ``metric``, their labels are approximate until those trials are finished
+    (:func:`rescore_run`'s ``finish``). Candidate order; none for a run of whole trials."""
+    trial = replace(run.config.trial, stop_when_decided=metric)
+    open_ids = {t.candidate_id for t in run.trajectories
+                if not t.fell and t.steps < trial.nstep and not trial.decided(t.poses[None])[0]}
+    return [c.id for c in run.candidates if c.id in open_ids]
+
+
+def _finish_trials(run: LoadedRun, ids: Sequence[str], workers: int) -> LoadedRun:
+    """``run`` with every trial of the candidates ``ids`` simulated to the end (whole trials, in
+    the run's scene and engine), saved into its ``trajectories.npz``: a stopped trial is bit for bit
+    the prefix of the whole one, so the file then holds what a run without early stop holds there."""
+    by_id = {c.id: c for c in run.candidates}
+    whole = replace(run.config.trial, stop_when_decided=None)
+    new = simulate(run.scene_xml, [by_id[i] for i in ids], whole, workers=workers, physics=run.config.physics_backend)
+    done = {(t.candidate_id, t.gravity_id): t for t in new}
+    path = Path(run.folder) / "trajectories.npz"
+    saved = [done.get((t.candidate_id, t.gravity_id), t) for t in load_trajectories(path, with_qpos=True)]
+    save_trajectories(path, saved)
+    return replace(run, trajectories=[done.get((t.candidate_id, t.gravity_id), t) for t in run.trajectories])
+
+
+def rescore_run(  # noqa: PLR0913 - keyword-only options of one call (rescore's flags)
     folder: Path | LoadedRun, metric: MetricConfig, *, write: bool = True, simulate_missing: bool = False,
-    workers: int = 0,
+    workers: int = 0, finish: bool = False,
 ) -> tuple[list[CandidateResult], dict[str, int], float]:
     """Re-label a saved run (a folder, or one already loaded) under new thresholds, without simulating.
 
@@ -710,12 +735,16 @@ def rescore_run(
     whose confirmation was never simulated (new thresholds discover new poses) is not written, and
     :func:`rescore_confirmations` says how many; ``simulate_missing`` simulates those confirmations
     (in the run's own scene, ``workers`` threads, 0 = every core) and adds them to the run folder's
-    ``confirmations.*``, where every later rescore finds them.
+    ``confirmations.*``, where every later rescore finds them. ``finish``: the trials of a run made
+    with early stop that ``metric`` does not decide (:func:`undecided_trials`) are simulated to the
+    end first and saved in its ``trajectories.npz``, so their labels are exact.
     """
     run = folder if isinstance(folder, LoadedRun) else load_run(folder)
     folder = run.folder
     old_out = read_results(Path(folder) / "results.json").outcomes
     t0 = time.perf_counter()
+    if finish and (undecided := undecided_trials(run, metric)):
+        run = _finish_trials(run, undecided, workers)
     extra = extra_metrics(run.config, metric)
     results = score_candidates(run.candidates, run.trajectories, metric, extra=extra)
     confirmed = confirm(results, run.candidates, run.confirmations, run.confirmation_trajectories, metric,

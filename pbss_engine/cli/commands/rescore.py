@@ -35,21 +35,32 @@ def add_command(sub: Any) -> None:
     p.add_argument("--confirm", action="store_true",
                    help="simulate the confirmation trials of discovered poses the new thresholds need and the run "
                         "lacks (default: off, rescoring never simulates; without them such poses are not written)")
+    p.add_argument("--finish", action="store_true",
+                   help="for a run made with --early-stop: simulate to the end the trials it stopped that these "
+                        "thresholds do not decide, and save them in the run, so every label is exact (default: "
+                        "off, rescoring never simulates; such labels come from what the trials recorded)")
     p.add_argument("--json", action="store_true", help="print one JSON object (default: text)")
 
 
 def cmd_rescore(args: argparse.Namespace) -> int:
     from pbss_engine.io.results import count_outcomes
-    from pbss_engine.orchestration.run_folder import load_run, rescore_confirmations, rescore_run
+    from pbss_engine.orchestration.run_folder import (
+        load_run,
+        rescore_confirmations,
+        rescore_run,
+        undecided_trials,
+    )
 
     run = load_run(args.run_dir)
     metric = metric_from_args(args, run.config.metric)
-    results, changes, seconds = rescore_run(run, metric, simulate_missing=args.confirm)
+    finished = len(undecided_trials(run, metric)) if args.finish else 0
+    results, changes, seconds = rescore_run(run, metric, simulate_missing=args.confirm, finish=args.finish)
     counts = count_outcomes(results)
     conf = rescore_confirmations(args.run_dir, metric)
+    undecided = 0 if args.finish else len(undecided_trials(run, metric))  # finished ones are whole trials now
     if args.json:
         print(json.dumps({"counts": counts, "changes": changes, "seconds": seconds, "trials": len(run.trajectories),
-                          "confirmation": conf}))
+                          "confirmation": conf, "undecided": undecided, "finished": finished}))
         return 0
     print(f"re-scored {len(results)} candidates ({len(run.trajectories)} trials) in {seconds * 1000:.1f} ms")
     print("counts: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
@@ -58,9 +69,12 @@ def cmd_rescore(args: argparse.Namespace) -> int:
     if conf["missing"]:
         print(f"{conf['missing']} discovered poses under these thresholds were never tried again, so they are not "
               "written as grasps: add --confirm to simulate their confirmation trials")
-    cut = sum(not t.fell and t.steps < run.config.trial.nstep for t in run.trajectories)
-    if cut and metric != run.config.metric:
-        print(f"{cut} trials of this run stopped once their label was decided under its own thresholds (early_stop): "
-              "under other thresholds their labels are approximate; run without --early-stop for threshold studies")
+    if finished:
+        print(f"finished {finished} candidates' trials that this run stopped early and these thresholds do not "
+              "decide (saved in its trajectories.npz)")
+    if undecided:
+        print(f"{undecided} candidates have trials this run stopped once decided under its own thresholds "
+              "(early_stop) that these thresholds do not decide: their labels are approximate; add --finish to "
+              "simulate those trials to the end")
     print(f"-> {Path(args.run_dir) / 'rescored'}")
     return 0
