@@ -323,6 +323,13 @@ class RunIndex:
     file_labels: np.ndarray | None = field(default=None, repr=False)  # (c,) int8: a validated file's own label 1/0, -1 unknown
     # per trial, the run's extra metrics (metric.extra), one column per field, as results.json has them
     extra: list[MetricColumn] = field(default_factory=list, repr=False)
+    nrecord: int = 0  # records of a whole trial (the run's protocol); fewer, not fallen: stopped once decided
+
+    @property
+    def stopped_early(self) -> int:
+        """Trials the run stopped once decided under its own thresholds (``early_stop``): under other
+        thresholds the page labels them from what they recorded (``pbss rescore --finish``)."""
+        return int(np.sum(~self.fell & (self.records < self.nrecord))) if self.nrecord else 0
 
     @property
     def trial_count(self) -> int:
@@ -513,6 +520,7 @@ class RunIndex:
             "rotation": None if self.rotation is None else self.rotation.tolist(),
             "contacts_end": None if self.contacts_end is None else self.contacts_end.tolist(),
             "held": {"m": HELD_M, "rad": HELD_RAD},
+            "stopped_early": self.stopped_early,
             "extra": self.extra_columns(),
             "candidates": {"id": self.ids, "mode": self.modes, "width": np.round(self.widths, 6).tolist(),
                            "saved_outcome": self.saved, "candidate_outcome": cand_out,
@@ -721,7 +729,7 @@ def index_run(folder: Path) -> RunIndex:
         forces=forces, records=records, saved=saved_ids, eval_report=report,
         translation=None if moved is None else moved[0], rotation=None if moved is None else moved[1],
         contacts_end=None if moved is None else moved[2], confirmation={i: links[i] for i in ids if i in links},
-        extra=extra,
+        extra=extra, nrecord=cfg.trial.nrecord,
     )
 
 

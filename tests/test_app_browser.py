@@ -497,3 +497,40 @@ def test_extra_metrics_are_generic_columns(browser: object, tmp_path: Path, cach
         p.check_clean()
     finally:
         _stop(proc)
+
+
+def test_an_early_stopped_run_says_when_its_labels_are_approximate(browser: object, tmp_path: Path,
+                                                                   cache_dir: Path) -> None:
+    """A run made with --early-stop: at its own thresholds the page says nothing; once a slider
+    moves, it says how many trials stopped once decided and names `pbss rescore --finish`."""
+    import trimesh
+
+    from pbss_engine.config import load_config
+    from pbss_engine.io.trajectories import load_trajectories
+    from pbss_engine.orchestration.stages import run_pipeline
+
+    obj = tmp_path / "box.obj"
+    trimesh.creation.box((0.04, 0.05, 0.06)).export(obj)
+    cfg = load_config(None, {"object": str(obj), "max_candidates": 8, "workers": 2, "early_stop": True})
+    run_pipeline(cfg, out=tmp_path / "rec" / "early", cache_dir=cache_dir)
+    trajs = load_trajectories(tmp_path / "rec" / "early" / "trajectories.npz", with_qpos=False)
+    stopped = sum(not t.fell and t.steps < cfg.trial.nstep for t in trajs)
+    assert stopped > 0
+    proc, url = _start("app", str(tmp_path / "rec"), "--no-browser", "--serve-for", "120")
+    try:
+        p = Page(browser)
+        page = p.page
+        page.goto(url + "?run=early")
+        page.wait_for_selector("[data-testid=trial-row]")
+        assert page.locator("[data-testid=early-stop-note]").count() == 0
+        page.evaluate("""() => { const s = document.getElementById('s-threshold'); s.value = '0.99';
+                                 s.dispatchEvent(new Event('input')); }""")
+        page.wait_for_selector("[data-testid=early-stop-note]")
+        note = page.inner_text("[data-testid=early-stop-note]")
+        assert note.startswith(f"{stopped} trials of this run stopped once decided") and "pbss rescore RUN --finish" in note
+        page.click("#reset-metric")
+        page.wait_for_function("document.querySelectorAll('[data-testid=early-stop-note]').length === 0")
+        page.close()
+        p.check_clean()
+    finally:
+        _stop(proc)

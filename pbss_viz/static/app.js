@@ -263,6 +263,10 @@ function relabel() {
     `<span style="background:#fff">flipped ${flipped.length}</span>` +
     (d.cols.surv.some((x) => x >= 0) ? `<span style="background:#fff" data-testid="precision">precision ${(() => { const p = precisionOf(d.cols, d.code, d.worst); return p.value === null ? 'n/a' : (100 * p.value).toFixed(1) + ' % of ' + p.n; })()}</span>` : '');
   $('flipped').innerHTML = flipped.length ? `<b>flipped (${flipped.length}):</b> ` + flipped.slice(0, 300).map((f) => `<a data-flip="${f.id}" title="${f.from} → ${f.to}">${f.id}</a>`).join('') + (flipped.length > 300 ? ' …' : '') : '<span class="dim">no candidate flipped by these thresholds</span>';
+  const moved = ['pos_th', 'rot_th', 'threshold', 'discovered_threshold', 'w_t'].some((k) => S.metric[k] !== S.base[k]);
+  if (d.columns.stopped_early && moved) {
+    $('flipped').insertAdjacentHTML('afterbegin', `<div data-testid="early-stop-note" class="dim">${d.columns.stopped_early} trials of this run stopped once decided under its own thresholds (--early-stop): under these their labels come from what they recorded and may be approximate; <code>pbss rescore RUN --finish</code> simulates the undecided ones to the end</div>`);
+  }
   drawHistogram();
   applyView();
   S.lastRelabelMs = performance.now() - t0;
