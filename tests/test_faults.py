@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 import trimesh
@@ -53,12 +54,27 @@ def _outputs(out: Path) -> dict[str, object]:
     }
 
 
+def _popen_interruptible(cmd: list[str], **kw: Any) -> subprocess.Popen[bytes]:
+    """``Popen`` with SIGINT at its default in the child. A shell without job control starts a
+    background job with SIGINT ignored, and a child inherits that (as it should: `pbss` then
+    ignores Ctrl-C like any program so started); a caught signal is reset at exec, so the child of
+    a test run that way can still be interrupted."""
+    ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    if ignored:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return subprocess.Popen(cmd, **kw)
+    finally:
+        if ignored:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT], ids=["KILL", "TERM", "INT"])
 def test_killed_run_resumes_to_the_same_outputs(sig: signal.Signals, setup: tuple[Path, Path, Path],
                                                 cache_dir: Path, tmp_path: Path) -> None:
     obj, cfg, whole = setup
     out = tmp_path / "cut"
-    proc = subprocess.Popen(_cmd(obj, cfg, out, cache_dir), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = _popen_interruptible(_cmd(obj, cfg, out, cache_dir), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None and len(list(out.glob("parts/part_*.npz"))) < 2:
         time.sleep(0.01)
