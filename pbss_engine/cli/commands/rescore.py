@@ -53,11 +53,12 @@ def cmd_rescore(args: argparse.Namespace) -> int:
 
     run = load_run(args.run_dir)
     metric = metric_from_args(args, run.config.metric)
-    finished = len(undecided_trials(run, metric)) if args.finish else 0
+    open_trials = len(undecided_trials(run, metric))
+    finished, undecided = (open_trials, 0) if args.finish else (0, open_trials)  # finished ones are whole trials now
     results, changes, seconds = rescore_run(run, metric, simulate_missing=args.confirm, finish=args.finish)
     counts = count_outcomes(results)
-    conf = rescore_confirmations(args.run_dir, metric)
-    undecided = 0 if args.finish else len(undecided_trials(run, metric))  # finished ones are whole trials now
+    # the run as loaded, unless --confirm or --finish has just added trials to its files
+    conf = rescore_confirmations(args.run_dir if args.confirm or args.finish else run, metric)
     if args.json:
         print(json.dumps({"counts": counts, "changes": changes, "seconds": seconds, "trials": len(run.trajectories),
                           "confirmation": conf, "undecided": undecided, "finished": finished}))
